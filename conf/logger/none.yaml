@@ -1,0 +1,1 @@
+# No logger: metrics still reach the progress bar.

@@ -1,0 +1,28 @@
+# Main training config. Scale is chosen by the groups (the defaults are the small CPU demo on the
+# embedded synthetic dataset); the method is chosen by `method` (experiments override it).
+defaults:
+  - data: synthetic
+  - model: small
+  - aug: default
+  - loss: default
+  - trainer: cpu
+  - logger: wandb
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - _self_
+
+# The four contributions ablated in the paper. Each is read by exactly one piece of code.
+method:
+  fwd_pose: false     # true: always predict forward motion (automotive convention)
+  rand_supp: true     # false: fixed k = +-1 support frames
+  learn_K: true       # false: use the dataset intrinsics
+  ar_aug: true        # false: no aspect-ratio augmentation
+
+variant: base         # results-folder name, as in the published results (base, fwd, no_ar_aug, ...)
+group: kbr            # W&B group of the runs of one experiment
+seed: 42
+evaluate: true        # evaluate the final weights on the data's test split
+resume: true          # resume from <output_dir>/checkpoints/last.ckpt when it exists
+ckpt_path: null
+matmul_precision: highest

@@ -1,0 +1,95 @@
+"""`kbr-train` / `python train.py`: Hydra-composed training, then evaluation on the test split."""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from kbr.config import CONFIG_DIR, register_resolvers
+
+register_resolvers()
+log = logging.getLogger("kbr.train")
+
+
+def find_resume_checkpoint(cfg: DictConfig) -> str | None:
+    if cfg.get("ckpt_path"):
+        p = Path(cfg.ckpt_path)
+        if not p.is_file():
+            raise FileNotFoundError(f"ckpt_path '{p}' does not exist")
+        return str(p)
+    last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    if cfg.get("resume", True) and last.is_file():
+        log.info("Resuming from %s", last)
+        return str(last)
+    return None
+
+
+def run(cfg: DictConfig) -> dict:
+    """Train and evaluate one configuration; returns the test metrics per alignment."""
+    import lightning as L
+    import torch
+    from hydra.utils import instantiate
+
+    from kbr.eval.evaluate import evaluate_network, write_results
+
+    L.seed_everything(cfg.seed, workers=True)
+    torch.set_float32_matmul_precision(cfg.get("matmul_precision", "highest"))
+    if torch.backends.cudnn.is_available():
+        # AR-Aug changes the input shape every batch: autotuning would re-run for each new shape.
+        torch.backends.cudnn.benchmark = False
+    out_dir = Path(cfg.paths.output_dir)
+    datamodule = instantiate(cfg.data)
+    ar_aug = instantiate(cfg.aug.aspect_ratio)
+    model = instantiate(cfg.model, viz_dir=str(out_dir / "viz"), **cfg.loss, _partial_=True)(ar_aug=ar_aug)
+    logger = instantiate(cfg.logger) if cfg.get("logger") else False
+    callbacks = [instantiate(c) for c in cfg.get("callbacks", {}).values() if c is not None]
+    trainer = instantiate(cfg.trainer, logger=logger, callbacks=callbacks, default_root_dir=str(out_dir))
+    if logger:
+        logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+    trainer.fit(model, datamodule=datamodule, ckpt_path=find_resume_checkpoint(cfg))
+
+    results = {}
+    if cfg.get("evaluate", True) and trainer.is_global_zero:
+        ev = datamodule.eval_cfg
+        device = next(model.depth_net.parameters()).device
+        results = evaluate_network(model.depth_net, datamodule.test_items(), n_pixels=int(ev.get("n_pixels", 384 * 640)),
+                                   aligns=tuple(ev.get("aligns", ("lsqr", "median"))),
+                                   min_depth=float(ev.get("min_depth", 1e-3)), max_depth=float(ev.get("max_depth", 100)),
+                                   device=device)
+        for align, metrics in results.items():
+            path = write_results(metrics, out_dir / "results" / f"{datamodule.name}_last_{align}.yaml")
+            log.info("wrote %s", path)
+        print(format_results(results, datamodule.name))
+        if logger and hasattr(logger, "log_metrics"):
+            logger.log_metrics({f"test/{a}/{k}": v for a, m in results.items() for k, v in m.items()})
+    finish_logger(logger)
+    return results
+
+
+def format_results(results: dict, name: str) -> str:
+    keys = ["AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.25}$", r"$\delta_{.25^2}$", r"$\delta_{.25^3}$"]
+    lines = [f"Test metrics on '{name}' (AbsRel/SqRel/LogRMSE/δ in %, RMSE in m):",
+             "align   " + " ".join(f"{short:>10}" for short in (k.replace("$", "").replace("\\delta_", "d") for k in keys))]
+    for a, m in results.items():
+        lines.append(f"{a:<8}" + " ".join(f"{m[k]:>10.3f}" for k in keys))
+    return "\n".join(lines)
+
+
+def finish_logger(logger) -> None:
+    """End the W&B run so the next job of a multirun does not log into it."""
+    if logger and type(logger).__name__ == "WandbLogger":
+        import wandb
+
+        wandb.finish()
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

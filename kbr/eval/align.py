@@ -1,0 +1,38 @@
+"""Aligning scaleless predictions to ground truth: least-squares in disparity space, median, fixed."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def lsqr_scale_shift(pred_disp: np.ndarray, gt_disp: np.ndarray) -> tuple[float, float]:
+    """argmin_{s,t} sum (s * pred + t - gt)^2 via the 2x2 normal equations; (0, 0) if singular."""
+    p = pred_disp.astype(np.float64).ravel()
+    g = gt_disp.astype(np.float64).ravel()
+    a00, a01, a11 = (p * p).sum(), p.sum(), float(p.size)
+    b0, b1 = (p * g).sum(), g.sum()
+    det = a00 * a11 - a01 * a01
+    if not np.isfinite(det) or abs(det) <= 1e-12 * max(1.0, abs(a00 * a11)):
+        return 0.0, 0.0
+    return float((a11 * b0 - a01 * b1) / det), float((-a01 * b0 + a00 * b1) / det)
+
+
+def align_depth(pred_depth: np.ndarray, gt_depth: np.ndarray, mode: str | float) -> tuple[np.ndarray, float, float]:
+    """Aligned prediction over the valid pixels (1-D arrays in, same out) with (scale, shift).
+
+    ``lsqr`` fits scale and shift to the disparities and converts back; ``median`` multiplies depth
+    by median(gt) / median(pred); a float is a fixed metric scale.
+    """
+    if isinstance(mode, str) and mode == "lsqr":
+        s, t = lsqr_scale_shift(1 / pred_depth, 1 / gt_depth)
+        disp = s / pred_depth + t
+        with np.errstate(divide="ignore"):
+            out = np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0.0)
+        return out, s, t
+    if isinstance(mode, str) and mode == "median":
+        s = float(np.median(gt_depth) / np.median(pred_depth))
+        return pred_depth * s, s, 0.0
+    try:
+        s = float(mode)
+    except (TypeError, ValueError):
+        raise ValueError(f"unknown alignment '{mode}': expected 'lsqr', 'median' or a float scale") from None
+    return pred_depth * s, s, 0.0

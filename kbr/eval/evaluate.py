@@ -1,0 +1,105 @@
+"""Per-image evaluation: upsample, convert, mask, align, clip, compute; dataset mean."""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Callable, Iterable
+
+import cv2
+import numpy as np
+import torch
+import yaml
+
+from kbr.augment import round_to_multiple
+from kbr.eval.align import align_depth
+from kbr.eval.metrics import benchmark_metrics, eigen_metrics
+
+log = logging.getLogger(__name__)
+
+METRIC_GROUPS: dict[str, Callable] = {"eigen": eigen_metrics, "benchmark": benchmark_metrics}
+# Keys in the order of the published results files.
+KEY_ORDER = ["Scale", "Shift", "AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.05}$", r"$\delta_{.1}$",
+             r"$\delta_{.25}$", r"$\delta_{.25^2}$", r"$\delta_{.25^3}$", "MAE", "InvMAE", "InvRMSE", "LogMAE",
+             "LogSI"]
+
+
+def upsample_disparity(disp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    if disp.shape == tuple(shape):
+        return disp.astype(np.float32)
+    return cv2.resize(disp.astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def evaluate_image(pred_disp: np.ndarray, gt_depth: np.ndarray, align: str | float = "lsqr",
+                   min_depth: float = 1e-3, max_depth: float = 100.0,
+                   metrics: Iterable[str] = ("eigen", "benchmark")) -> dict[str, float] | None:
+    """Metrics of one scaleless disparity against ground-truth depth (0 = invalid); None if no valid pixel."""
+    disp = upsample_disparity(pred_disp, gt_depth.shape)
+    with np.errstate(divide="ignore"):
+        pred = np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0)
+    valid = (gt_depth > min_depth) & (gt_depth < max_depth) & (pred > 0)
+    if not valid.any():
+        return None
+    p, g = pred[valid].astype(np.float64), gt_depth[valid].astype(np.float64)
+    p, scale, shift = align_depth(p, g, align)
+    p = np.clip(p, min_depth, max_depth)
+    out = {"Scale": scale, "Shift": shift}
+    for m in metrics:
+        if m not in METRIC_GROUPS:
+            raise KeyError(f"unknown metric group '{m}' (available: {sorted(METRIC_GROUPS)})")
+        out.update(METRIC_GROUPS[m](p, g))
+    return out
+
+
+def mean_metrics(per_image: list[dict[str, float] | None]) -> dict[str, float]:
+    valid = [m for m in per_image if m is not None]
+    if not valid:
+        raise ValueError("no image had a valid ground-truth pixel: nothing to average")
+    keys = [k for k in KEY_ORDER if k in valid[0]] + [k for k in valid[0] if k not in KEY_ORDER]
+    return {k: float(np.mean([m[k] for m in valid])) for k in keys}
+
+
+def network_input_shape(h: int, w: int, n_pixels: int) -> tuple[int, int]:
+    """Keep the aspect ratio, about ``n_pixels`` pixels, sides multiples of 32."""
+    r = w / h
+    return round_to_multiple((n_pixels / r) ** 0.5), round_to_multiple((n_pixels * r) ** 0.5)
+
+
+@torch.no_grad()
+def predict_disparity(depth_net: torch.nn.Module, image: np.ndarray, n_pixels: int,
+                      device: torch.device | str = "cpu") -> np.ndarray:
+    """Scaleless disparity (h, w) for an RGB uint8 image at a network size with about n_pixels."""
+    h, w = network_input_shape(*image.shape[:2], n_pixels)
+    x = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if h < image.shape[0] else cv2.INTER_LINEAR)
+    x = torch.from_numpy(x).permute(2, 0, 1)[None].float().div(255).to(device)
+    return depth_net(x)[0][0, 0].float().cpu().numpy()
+
+
+def evaluate_network(depth_net: torch.nn.Module, items: Iterable[dict], n_pixels: int, aligns=("lsqr", "median"),
+                     min_depth: float = 1e-3, max_depth: float = 100.0, device="cpu",
+                     metrics=("eigen", "benchmark"), progress: bool = True) -> dict[str, dict[str, float]]:
+    """Mean metrics per alignment mode over ``items`` (dicts with image and depth)."""
+    was_training = depth_net.training
+    depth_net.eval()
+    per = {a: [] for a in aligns}
+    items = list(items)
+    it = items
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(items, desc="evaluating", leave=False)
+    for item in it:
+        disp = predict_disparity(depth_net, item["image"], n_pixels, device)
+        for a in aligns:
+            per[a].append(evaluate_image(disp, item["depth"], a, min_depth, max_depth, metrics))
+    depth_net.train(was_training)
+    return {str(a): mean_metrics(v) for a, v in per.items()}
+
+
+def write_results(metrics: dict[str, float], path: str | Path) -> Path:
+    """Flat YAML with the official key names, written atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(yaml.safe_dump({k: float(v) for k, v in metrics.items()}, sort_keys=False, allow_unicode=True))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,29 @@
+"""Encoder construction through timm with clear errors for unknown names and offline weights."""
+from __future__ import annotations
+
+import timm
+from torch import nn
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def list_encoders(pattern: str = "*") -> list[str]:
+    return timm.list_models(pattern)
+
+
+def create_encoder(name: str, pretrained: bool = False, in_chans: int = 3, **kwargs) -> nn.Module:
+    """A timm ``features_only`` encoder. Unknown names and failed weight downloads raise clearly."""
+    if name not in timm.list_models():
+        close = timm.list_models(f"*{name.split('_')[0]}*")[:10]
+        raise ValueError(f"Unknown backbone '{name}' (model.*.encoder). timm has no such model; "
+                         f"similar names: {close or 'none'}. See timm.list_models().")
+    try:
+        return timm.create_model(name, pretrained=pretrained, features_only=True, in_chans=in_chans, **kwargs)
+    except Exception as e:  # noqa: BLE001 - re-raised with context
+        if pretrained:
+            raise RuntimeError(
+                f"Could not load pretrained weights for '{name}' ({type(e).__name__}: {e}). "
+                "Pretrained weights come from the timm/Hugging Face hub: check network access or a "
+                "pre-populated HF cache (HF_HOME), or set pretrained=false.") from e
+        raise

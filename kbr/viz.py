@@ -1,0 +1,40 @@
+"""Depth maps people can look at: coloured disparity panels saved as PNG."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+
+def colourise_disparity(disp: np.ndarray) -> np.ndarray:
+    """(H, W) disparity -> (H, W, 3) uint8 RGB, normalised to its 95th percentile (Monodepth2 habit)."""
+    d = disp / max(float(np.percentile(disp, 95)), 1e-8)
+    d = (np.clip(d, 0, 1) * 255).astype(np.uint8)
+    return cv2.applyColorMap(d, cv2.COLORMAP_MAGMA)[..., ::-1]
+
+
+def make_panel(image: Tensor, disp: Tensor, mask: Tensor | None = None) -> np.ndarray:
+    """Rows of [image | coloured disparity | automask] for each batch item, RGB uint8."""
+    rows = []
+    for i in range(image.shape[0]):
+        img = (image[i].detach().float().permute(1, 2, 0).cpu().numpy().clip(0, 1) * 255).astype(np.uint8)
+        h, w = img.shape[:2]
+        d = torch.nn.functional.interpolate(disp[i:i + 1].float(), size=(h, w), mode="bilinear")[0, 0]
+        cols = [img, colourise_disparity(d.cpu().numpy())]
+        if mask is not None:
+            m = (mask[i, 0].float().cpu().numpy() * 255).astype(np.uint8)
+            cols.append(np.repeat(m[..., None], 3, axis=2))
+        rows.append(np.concatenate(cols, axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+def save_png(rgb: np.ndarray, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    cv2.imwrite(str(tmp), rgb[..., ::-1])
+    os.replace(tmp, path)
