@@ -19,8 +19,10 @@ PAPER_ASPECT_RATIOS: tuple[tuple[int, int], ...] = (
 )
 
 
-def round_to_multiple(x: float, m: int = 32) -> int:
-    return max(m, int(round(x / m)) * m)
+def round_to_multiple(x: float, m: int = 32, minimum: int = 64) -> int:
+    """Nearest multiple of m, at least ``minimum`` (the decoder's reflection padding needs the
+    stride-32 features to be at least 2 pixels wide)."""
+    return max(minimum, int(round(x / m)) * m)
 
 
 @dataclass
@@ -53,8 +55,8 @@ class AspectRatioAug:
         cw, ch = max(1, int(round(cw))), max(1, int(round(ch)))
         x0, y0 = (w - cw) // 2, (h - ch) // 2
         n = self.ref_shape[0] * self.ref_shape[1]
-        out_h = round_to_multiple(math.sqrt(n / r), self.multiple)
-        out_w = round_to_multiple(math.sqrt(n * r), self.multiple)
+        out_h = round_to_multiple(math.sqrt(n / r), self.multiple, 2 * self.multiple)
+        out_w = round_to_multiple(math.sqrt(n * r), self.multiple, 2 * self.multiple)
         return y0, x0, ch, cw, out_h, out_w
 
     def __call__(self, batch: dict, image_keys: tuple[str, ...] = ("imgs", "imgs_aug"),

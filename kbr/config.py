@@ -14,3 +14,23 @@ def register_resolvers() -> None:
     """``${pad3:42}`` -> '042', the seed folder naming of the published results."""
     if not OmegaConf.has_resolver("pad3"):
         OmegaConf.register_new_resolver("pad3", lambda x: f"{int(x):03d}")
+
+
+def compose_config(overrides: list[str] | tuple[str, ...] = (), output_dir: str | Path = "outputs/compose",
+                   config_name: str = "train"):
+    """Compose the training config outside ``@hydra.main`` (tests, benchmarks, tools), with the
+    ``hydra:`` interpolations that the configs use resolved against ``output_dir`` and the cwd."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    register_resolvers()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        cfg = compose(config_name, overrides=list(overrides), return_hydra_config=True)
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = str(Path(output_dir).resolve())
+        cfg.hydra.runtime.cwd = str(Path.cwd())
+    HydraConfig.instance().set_config(cfg)
+    return cfg

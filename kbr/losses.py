@@ -8,13 +8,20 @@ import torch.nn.functional as F
 __all__ = ["ssim", "photometric_loss", "stacked_photometric_loss", "reconstruction_loss", "smoothness_loss"]
 
 
+def box_filter3(x: Tensor) -> Tensor:
+    """3x3 mean of a padded (B, C, H+2, W+2) tensor -> (B, C, H, W). Separable sums of shifted
+    views: the same numbers as ``avg_pool2d(x, 3, 1)`` at well under half its CPU cost."""
+    y = x[..., :-2] + x[..., 1:-1] + x[..., 2:]
+    return (y[..., :-2, :] + y[..., 1:-1, :] + y[..., 2:, :]) / 9
+
+
 def ssim(x: Tensor, y: Tensor, c1: float = 0.01 ** 2, c2: float = 0.03 ** 2) -> Tensor:
     """Per-pixel SSIM (B, C, H, W) with a 3x3 mean window and reflection padding. fp32 always."""
     with torch.autocast(device_type=x.device.type, enabled=False):
         x, y = x.float(), y.float()
         # One pooling call over all five moments: pooling dominates the loss cost on CPU.
         stats = F.pad(torch.cat([x, y, x * x, y * y, x * y], 1), (1, 1, 1, 1), mode="reflect")
-        mu_x, mu_y, xx, yy, xy = F.avg_pool2d(stats, 3, 1).chunk(5, dim=1)
+        mu_x, mu_y, xx, yy, xy = box_filter3(stats).chunk(5, dim=1)
         sig_x, sig_y, sig_xy = xx - mu_x ** 2, yy - mu_y ** 2, xy - mu_x * mu_y
         num = (2 * mu_x * mu_y + c1) * (2 * sig_xy + c2)
         den = (mu_x ** 2 + mu_y ** 2 + c1) * (sig_x + sig_y + c2)

@@ -6,3 +6,9 @@ sweep:
   subdir: ${variant}/${pad3:${seed}}
 job:
   chdir: false
+callbacks:
+  aggregate:
+    _target_: kbr.hydra_callbacks.AggregateSweep
+    metrics: [AbsRel, F-Score (10), "$\\delta_{.25}$", RMSE]
+    baseline: base
+    align: lsqr

@@ -5,12 +5,14 @@ depth_net:
   encoder: convnext_base
   pretrained: true
   num_scales: 4
+  decoder_channels: [16, 32, 64, 128, 256]
 pose_net:
   _target_: kbr.nets.PoseNet
   encoder: convnext_tiny
   pretrained: true
   learn_K: ${method.learn_K}
   out_scale: 0.01
+  hidden: 256
 fwd_pose: ${method.fwd_pose}
 min_depth: 0.1
 max_depth: 100.0

@@ -14,14 +14,37 @@ import yaml
 from kbr.augment import round_to_multiple
 from kbr.eval.align import align_depth
 from kbr.eval.metrics import benchmark_metrics, eigen_metrics
+from kbr.eval.pointcloud import pointcloud_metrics
 
 log = logging.getLogger(__name__)
 
 METRIC_GROUPS: dict[str, Callable] = {"eigen": eigen_metrics, "benchmark": benchmark_metrics}
+DENSE_GROUPS = {"pointcloud"}   # need the full-image maps and K, not only the valid pixels
 # Keys in the order of the published results files.
 KEY_ORDER = ["Scale", "Shift", "AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.05}$", r"$\delta_{.1}$",
              r"$\delta_{.25}$", r"$\delta_{.25^2}$", r"$\delta_{.25^3}$", "MAE", "InvMAE", "InvRMSE", "LogMAE",
-             "LogSI"]
+             "LogSI", "Chamfer", "F-Score (5)", "IoU (5)", "F-Score (10)", "IoU (10)", "F-Score (20)", "IoU (20)"]
+
+
+def crop_mask(shape: tuple[int, int], crop: str | None) -> np.ndarray | None:
+    """Evaluation crops, each applied to its own dataset.
+
+    ``garg``: the Garg/Eigen crop of KITTI Eigen (fractions of the image size).
+    ``nyud``: the NYU-D border crop rows 45:471, columns 41:601 (of the 480x640 images).
+    Note: the official KBR/monodepth-benchmark code applies these the other way round (the NYU-D
+    crop to KITTI and vice versa); we apply each to its own dataset, as the crops were defined.
+    """
+    if crop is None:
+        return None
+    h, w = shape
+    m = np.zeros(shape, bool)
+    if crop == "garg":
+        m[int(0.40810811 * h):int(0.99189189 * h), int(0.03594771 * w):int(0.96405229 * w)] = True
+    elif crop == "nyud":
+        m[45:471, 41:601] = True
+    else:
+        raise ValueError(f"unknown evaluation crop '{crop}' (expected 'garg', 'nyud' or null)")
+    return m
 
 
 def upsample_disparity(disp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -32,12 +55,23 @@ def upsample_disparity(disp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 def evaluate_image(pred_disp: np.ndarray, gt_depth: np.ndarray, align: str | float = "lsqr",
                    min_depth: float = 1e-3, max_depth: float = 100.0,
-                   metrics: Iterable[str] = ("eigen", "benchmark")) -> dict[str, float] | None:
-    """Metrics of one scaleless disparity against ground-truth depth (0 = invalid); None if no valid pixel."""
+                   metrics: Iterable[str] = ("eigen", "benchmark"), K: np.ndarray | None = None,
+                   crop: str | None = None) -> dict[str, float] | None:
+    """Metrics of one scaleless disparity against ground-truth depth (0 = invalid).
+
+    Upsample the disparity bilinearly to the ground-truth size, convert to depth, mask by
+    min < gt < max and pred > 0 (and the crop), align, clip to [min, max], compute.
+    Returns None when the image has no valid pixel (the dataset mean skips it).
+    """
+    if not np.isfinite(pred_disp).all():
+        raise ValueError("prediction contains NaN or inf values")
     disp = upsample_disparity(pred_disp, gt_depth.shape)
     with np.errstate(divide="ignore"):
         pred = np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0)
     valid = (gt_depth > min_depth) & (gt_depth < max_depth) & (pred > 0)
+    cm = crop_mask(gt_depth.shape, crop)
+    if cm is not None:
+        valid &= cm
     if not valid.any():
         return None
     p, g = pred[valid].astype(np.float64), gt_depth[valid].astype(np.float64)
@@ -45,9 +79,14 @@ def evaluate_image(pred_disp: np.ndarray, gt_depth: np.ndarray, align: str | flo
     p = np.clip(p, min_depth, max_depth)
     out = {"Scale": scale, "Shift": shift}
     for m in metrics:
-        if m not in METRIC_GROUPS:
-            raise KeyError(f"unknown metric group '{m}' (available: {sorted(METRIC_GROUPS)})")
-        out.update(METRIC_GROUPS[m](p, g))
+        if m in DENSE_GROUPS:
+            full = np.zeros(gt_depth.shape, np.float64)
+            full[valid] = p
+            out.update(pointcloud_metrics(full, gt_depth, K, valid))
+        elif m in METRIC_GROUPS:
+            out.update(METRIC_GROUPS[m](p, g))
+        else:
+            raise KeyError(f"unknown metric group '{m}' (available: {sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS)})")
     return out
 
 
@@ -90,7 +129,7 @@ def evaluate_network(depth_net: torch.nn.Module, items: Iterable[dict], n_pixels
     for item in it:
         disp = predict_disparity(depth_net, item["image"], n_pixels, device)
         for a in aligns:
-            per[a].append(evaluate_image(disp, item["depth"], a, min_depth, max_depth, metrics))
+            per[a].append(evaluate_image(disp, item["depth"], a, min_depth, max_depth, metrics, K=item.get("K")))
     depth_net.train(was_training)
     return {str(a): mean_metrics(v) for a, v in per.items()}
 

@@ -1,0 +1,129 @@
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from kbr.data.base import SlowTVDataset, read_intrinsics
+from kbr.data.sampler import GroupedBatchSampler
+from kbr.data.synthetic.scene import random_scene, random_trajectory
+from kbr.geometry import invert_pose, warp_image
+from kbr.losses import photometric_loss
+
+
+def test_warp_rendered_frames_with_ground_truth_reproduces_target():
+    """Render two frames of a procedural scene; warping the support with GT depth, pose and K
+    reproduces the target wherever the point is visible in both (low photometric error)."""
+    rng = np.random.default_rng(5)
+    scene = random_scene(rng, "natural", 10)
+    poses = random_trajectory(rng, "natural", 6)
+    h, w = 96, 160
+    K = np.array([[100.0, 0, 82.0, 0], [0, 100.0, 45.0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    tgt, depth = scene.render(K, poses[0], h, w)
+    sup, _ = scene.render(K, poses[3], h, w)
+    T = np.linalg.inv(poses[3]) @ poses[0]            # target camera -> support camera
+    f = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()
+    tgt_t, sup_t = f(tgt).permute(2, 0, 1)[None], f(sup).permute(2, 0, 1)[None]
+    Kt, Tt = f(K)[None], f(T)[None]
+    d = f(depth)[None, None]
+    sky = d == 0
+    d[sky] = 1e4   # sky at infinity
+    warped, valid = warp_image(sup_t, d, Kt, Tt)
+    # Visibility: the warped pixel's depth in the support camera matches what the support sees.
+    err = photometric_loss(warped, tgt_t)
+    m = valid.bool() & ~sky
+    good = err[m].median().item()
+    ident = photometric_loss(sup_t, tgt_t)[m].median().item()
+    assert good < 0.03, good
+    assert good < 0.3 * ident, (good, ident)
+    # The wrong pose (identity) must not do as well.
+    wrong, _ = warp_image(sup_t, d, Kt, torch.eye(4)[None])
+    assert photometric_loss(wrong, tgt_t)[m].median().item() > 2 * good
+
+
+def test_dataset_items(tiny_synthetic):
+    ds = SlowTVDataset(tiny_synthetic, shape=(64, 96), portrait_shape=(96, 64),
+                       max_offset={"natural": 3, "driving": 1})
+    torch.manual_seed(0)
+    s = ds[0]
+    h, w = ds.output_shape(ds.items[0][0])
+    assert s["imgs"].shape == (3, 3, h, w)
+    assert s["K"].shape == (4, 4) and s["K"][0, 0] > 0
+    assert s["offsets"][0] == -s["offsets"][1]
+    # Support offsets respect the per-category limit.
+    for i in range(len(ds)):
+        seq = ds.items[i][0]
+        k = int(ds[i]["offsets"][1])
+        assert 1 <= k <= ds.offset_limit(seq)
+    test = SlowTVDataset(tiny_synthetic, mode="test", shape=None)
+    item = test.load_eval(0)
+    assert item["depth"].shape == item["image"].shape[:2]
+    assert (item["depth"] > 0).mean() > 0.3
+
+
+def test_redraw_on_unreadable_frame(tiny_synthetic, tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(tiny_synthetic, root)
+    ds = SlowTVDataset(root, shape=(64, 96), max_offset=1, randomize_supports=False)
+    seq, stem = ds.items[2]
+    ds.image_path(seq, stem).write_bytes(b"not a png")
+    torch.manual_seed(0)
+    s = ds[2]
+    assert s["redraws"] >= 1 and s["index"] != 2
+
+
+def test_clear_errors(tiny_synthetic, tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        SlowTVDataset(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="missing split file"):
+        SlowTVDataset(tmp_path / "empty")
+    root = tmp_path / "copy"
+    shutil.copytree(tiny_synthetic, root)
+    split = root / "splits" / "all" / "train_files.txt"
+    split.write_text(split.read_text() + "00000 0000099999\n")
+    with pytest.raises(FileNotFoundError, match="0000099999"):
+        SlowTVDataset(root)
+    split.write_text("")
+    with pytest.raises(ValueError, match="empty"):
+        SlowTVDataset(root)
+    bad = tmp_path / "K.txt"
+    bad.write_text("1 2 3\n4 5\n")
+    with pytest.raises(ValueError, match="K.txt"):
+        read_intrinsics(bad)
+    bad.write_text("1 0 0\n0 1 0\n")
+    with pytest.raises(ValueError, match="expected a 4x4"):
+        read_intrinsics(bad)
+
+
+def test_grouped_sampler_never_mixes_and_splits_ranks():
+    groups = ["a"] * 20 + ["b"] * 13
+    s = GroupedBatchSampler(groups, 4, seed=1)
+    batches = list(s)
+    assert all(len({groups[i] for i in b}) == 1 for b in batches)
+    assert len(batches) == 5 + 3
+    s.set_epoch(1)
+    assert list(s) != batches
+    r0 = list(GroupedBatchSampler(groups, 4, seed=1, rank=0, world_size=2))
+    r1 = list(GroupedBatchSampler(groups, 4, seed=1, rank=1, world_size=2))
+    assert len(r0) == len(r1) == 4
+    assert not set(map(tuple, r0)) & set(map(tuple, r1))
+
+
+def test_synthetic_dataset_is_deterministic_and_checked(tmp_path):
+    from kbr.data.synthetic import ensure_synthetic_dataset
+
+    kw = dict(n_train_seqs=2, n_test_seqs=2, frames_per_seq=4, test_frames_per_seq=2, keep=3, every=5)
+    a = ensure_synthetic_dataset(tmp_path / "a", seed=1, **kw)
+    b = ensure_synthetic_dataset(tmp_path / "b", seed=1, **kw)
+    fa = sorted(p.relative_to(a) for p in a.rglob("*.png"))
+    assert fa == sorted(p.relative_to(b) for p in b.rglob("*.png"))
+    assert all((a / p).read_bytes() == (b / p).read_bytes() for p in fa)
+    # Gaps as in SlowTV: keep 3 of every 5 frames.
+    stems = sorted(p.stem for p in (a / "00000").glob("*.png"))
+    assert stems == ["0000000000", "0000000001", "0000000002", "0000000005"]
+    with pytest.raises(ValueError, match="generated with"):
+        ensure_synthetic_dataset(tmp_path / "a", seed=2, **kw)
+    cats = (a / "categories.txt").read_text().split()
+    assert set(cats) == {"Natural", "Driving"}

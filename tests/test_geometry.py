@@ -1,0 +1,111 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from kbr.geometry import (axis_angle_to_matrix, backproject, crop_intrinsics, flip_intrinsics, invert_pose,
+                          make_intrinsics, pose_vector_to_matrix, project, scale_intrinsics, sigmoid_to_depth,
+                          warp_image)
+
+
+def test_axis_angle_known_rotations():
+    R = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, math.pi / 2]]))[0]
+    # 90 degrees about z maps x to y.
+    assert torch.allclose(R @ torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0]), atol=1e-6)
+    R = axis_angle_to_matrix(torch.tensor([[math.pi, 0.0, 0.0]]))[0]
+    assert torch.allclose(R, torch.diag(torch.tensor([1.0, -1, -1])), atol=1e-6)
+    R = axis_angle_to_matrix(torch.zeros(1, 3))[0]
+    assert torch.allclose(R, torch.eye(3))
+
+
+def test_axis_angle_is_orthonormal_and_matches_angle():
+    aa = torch.randn(16, 3)
+    R = axis_angle_to_matrix(aa)
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(16, 3, 3), atol=1e-5)
+    angle = torch.arccos(((R.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1))
+    expected = aa.norm(dim=-1) % (2 * math.pi)
+    expected = torch.minimum(expected, 2 * math.pi - expected)
+    assert torch.allclose(angle, expected, atol=1e-4)
+
+
+def test_pose_inverse():
+    T = pose_vector_to_matrix(torch.randn(4, 3) * 0.3, torch.randn(4, 3))
+    assert torch.allclose(invert_pose(T) @ T, torch.eye(4).expand(4, 4, 4), atol=1e-5)
+
+
+def test_backproject_project_roundtrip():
+    K = make_intrinsics([50.0], [55.0], [31.5], [23.0])
+    depth = torch.rand(1, 1, 48, 64) * 10 + 1
+    pts = backproject(depth, torch.linalg.inv(K))
+    pix, z = project(pts, K)
+    v, u = torch.meshgrid(torch.arange(48.0), torch.arange(64.0), indexing="ij")
+    assert torch.allclose(pix[0, 0], u.reshape(-1), atol=1e-3)
+    assert torch.allclose(pix[0, 1], v.reshape(-1), atol=1e-3)
+    assert torch.allclose(z[0, 0], depth.reshape(-1), atol=1e-4)
+
+
+@pytest.mark.parametrize("sx,sy", [(0.5, 0.5), (2.0, 1.5), (160 / 256, 96 / 144)])
+def test_scale_intrinsics_matches_resized_projection(sx, sy):
+    K = make_intrinsics([100.0], [90.0], [60.0], [40.0])
+    X = torch.tensor([[[1.0], [-0.5], [4.0], [1.0]]])
+    u, _ = project(X, K)
+    u2, _ = project(X, scale_intrinsics(K, sx, sy))
+    # A pixel centre u maps to (u + 0.5) * s - 0.5 under align_corners=False resizing.
+    assert torch.allclose(u2[0, 0], (u[0, 0] + 0.5) * sx - 0.5, atol=1e-4)
+    assert torch.allclose(u2[0, 1], (u[0, 1] + 0.5) * sy - 0.5, atol=1e-4)
+
+
+def test_crop_and_flip_intrinsics():
+    K = make_intrinsics([100.0], [90.0], [60.0], [40.0])
+    Kc = crop_intrinsics(K, 10, 5)
+    assert Kc[0, 0, 2] == 50 and Kc[0, 1, 2] == 35
+    Kf = flip_intrinsics(K, 128)
+    assert Kf[0, 0, 2] == 127 - 60
+    X = torch.tensor([[[1.0], [0.5], [3.0], [1.0]]])
+    Xf = X.clone()
+    Xf[0, 0] = -Xf[0, 0]
+    u, _ = project(X, K)
+    uf, _ = project(Xf, Kf)
+    assert torch.allclose(uf[0, 0], 127 - u[0, 0], atol=1e-4)
+
+
+def test_sigmoid_to_depth_range():
+    d = sigmoid_to_depth(torch.tensor([0.0, 1.0]), 0.1, 100.0)
+    assert torch.allclose(d, torch.tensor([100.0, 0.1]))
+
+
+def test_warp_plane_with_true_depth_and_pose_reproduces_target():
+    """A textured fronto-parallel plane: warping the support with the true depth/pose/K gives the target."""
+    h, w, Z = 48, 64, 5.0
+    K = make_intrinsics([40.0], [40.0], [31.5], [23.5])
+    T = pose_vector_to_matrix(torch.tensor([[0.0, 0.02, 0.0]]), torch.tensor([[0.1, 0.0, -0.3]]))
+
+    def render(Tcam):  # texture as a function of the world point on the plane z = Z
+        depth = torch.full((1, 1, h, w), Z)
+        pts = backproject(depth, torch.linalg.inv(K))
+        return pts
+
+    # Target: world points on the plane seen by the identity camera.
+    def texture(X):
+        return torch.stack([torch.sin(3 * X[:, 0]) * torch.cos(2 * X[:, 1]), torch.sin(5 * X[:, 1]),
+                            torch.cos(4 * X[:, 0] + X[:, 1])], 1) * 0.4 + 0.5
+
+    pts_t = render(None)[:, :3].reshape(1, 3, h, w)
+    target = texture(pts_t)
+    # Support camera: sees the same plane; for each support pixel find its world point on z = Z.
+    Tinv = invert_pose(T)
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij")
+    rays_s = torch.linalg.inv(K[0, :3, :3]) @ torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(h * w)])
+    R, t = Tinv[0, :3, :3], Tinv[0, :3, 3:]
+    o, d = t, R @ rays_s                       # support camera centre and rays in the target frame
+    lam = (Z - o[2]) / d[2]
+    Xw = (o + lam * d).reshape(1, 3, h, w)
+    support = texture(Xw)
+    warped, valid = warp_image(support, torch.full((1, 1, h, w), Z), K, T)
+    err = ((warped - target).abs() * valid).sum() / (3 * valid.sum())
+    assert valid.mean() > 0.8
+    assert err < 0.01
+    # A wrong depth must not reproduce the target.
+    wrong, _ = warp_image(support, torch.full((1, 1, h, w), 2.0), K, T)
+    assert ((wrong - target).abs() * valid).sum() / (3 * valid.sum()) > 5 * err

@@ -1,0 +1,125 @@
+import numpy as np
+import pytest
+import yaml
+
+from kbr.cli.evaluate import main as eval_main
+from kbr.eval.align import align_depth, lsqr_scale_shift
+from kbr.eval.evaluate import crop_mask, evaluate_image, mean_metrics
+from kbr.eval.metrics import benchmark_metrics, eigen_metrics, metric_direction
+from kbr.eval.pointcloud import pointcloud_metrics
+
+
+def test_benchmark_metrics_hand_computed():
+    gt = np.array([2.0, 4.0])
+    pred = np.array([1.0, 5.0])
+    m = benchmark_metrics(pred, gt)
+    assert m["AbsRel"] == pytest.approx(100 * (0.5 + 0.25) / 2)
+    assert m["SqRel"] == pytest.approx(100 * (1 / 2 + 1 / 4) / 2)
+    assert m["RMSE"] == pytest.approx(1.0)
+    assert m["MAE"] == pytest.approx(1.0)
+    inv = np.array([1 - 0.5, 0.2 - 0.25])
+    assert m["InvMAE"] == pytest.approx(1000 * np.abs(inv).mean())
+    assert m["InvRMSE"] == pytest.approx(1000 * np.sqrt((inv ** 2).mean()))
+    lg = np.log([0.5, 1.25])
+    assert m["LogRMSE"] == pytest.approx(100 * np.sqrt((lg ** 2).mean()))
+    assert m["LogMAE"] == pytest.approx(100 * np.abs(lg).mean())
+    assert m["LogSI"] == pytest.approx(100 * np.sqrt((lg ** 2).mean() - lg.mean() ** 2))
+
+
+def test_eigen_thresholds_hand_computed():
+    gt = np.ones(5)
+    pred = np.array([1.04, 1.09, 1.2, 1.5, 3.0])
+    m = eigen_metrics(pred, gt)
+    assert m[r"$\delta_{.05}$"] == 20 and m[r"$\delta_{.1}$"] == 40 and m[r"$\delta_{.25}$"] == 60
+    assert m[r"$\delta_{.25^2}$"] == 80 and m[r"$\delta_{.25^3}$"] == 80
+
+
+def test_lsqr_in_disparity_space_and_singular():
+    gt_disp = np.array([0.1, 0.2, 0.5, 1.0])
+    pred_disp = (gt_disp - 0.05) / 3.0
+    s, t = lsqr_scale_shift(pred_disp, gt_disp)
+    assert s == pytest.approx(3.0) and t == pytest.approx(0.05)
+    assert lsqr_scale_shift(np.ones(4), gt_disp) == (0.0, 0.0)
+    aligned, s, t = align_depth(1 / pred_disp, 1 / gt_disp, "lsqr")
+    assert np.allclose(aligned, 1 / gt_disp)
+    aligned, s, _ = align_depth(np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 6.0]), "median")
+    assert s == 2.0
+    aligned, s, _ = align_depth(np.array([1.0]), np.array([2.0]), 5.4)
+    assert s == 5.4 and aligned[0] == 5.4
+    with pytest.raises(ValueError, match="unknown alignment"):
+        align_depth(np.ones(2), np.ones(2), "bogus")
+
+
+def test_evaluate_image_sparse_low_res_and_empty():
+    gt = np.zeros((8, 12))
+    gt[::2, ::3] = np.linspace(1, 20, 16).reshape(4, 4)       # sparse LiDAR-like
+    disp_full = np.where(gt > 0, 1 / np.maximum(gt, 1e-9), 0.05)
+    # Perfect (up to scale) disparity at lower resolution: constant depth plane -> exact after upsampling.
+    plane = np.full((8, 12), 5.0)
+    m = evaluate_image(np.full((4, 6), 0.37), plane, "lsqr", max_depth=100)
+    assert m["AbsRel"] == pytest.approx(0.0, abs=1e-6)
+    m = evaluate_image(disp_full * 0.3, gt, "median")
+    assert m["AbsRel"] == pytest.approx(0.0, abs=1e-6)
+    assert evaluate_image(np.ones((4, 6)), np.zeros((8, 12))) is None
+    assert mean_metrics([None, {"AbsRel": 2.0}, {"AbsRel": 4.0}])["AbsRel"] == 3.0
+    with pytest.raises(ValueError, match="NaN"):
+        evaluate_image(np.full((4, 6), np.nan), plane)
+    # max-depth mask and clipping
+    far = np.full((8, 12), 150.0)
+    assert evaluate_image(np.ones((8, 12)), far, max_depth=100) is None
+
+
+def test_crops():
+    m = crop_mask((480, 640), "nyud")
+    assert m.sum() == (471 - 45) * (601 - 41) and m[45, 41] and not m[44, 41]
+    g = crop_mask((375, 1242), "garg")
+    assert g[int(0.40810811 * 375) + 1, 100] and not g[10, 100]
+
+
+def test_pointcloud_hand_computed():
+    K = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1]])
+    gt = np.ones((2, 2))
+    mask = np.ones((2, 2), bool)
+    m = pointcloud_metrics(gt.copy(), gt, K, mask)
+    assert m["Chamfer"] == 0 and m["F-Score (10)"] == pytest.approx(100 * 2 / (2 + 1e-5))
+    # Shift every point 7.5 cm along z: inside 10 cm, outside 5 cm.
+    m = pointcloud_metrics(gt + 0.075, gt, K, mask, subsample=1)
+    assert m["F-Score (5)"] == 0.0 and m["IoU (5)"] == 0.0
+    assert m["F-Score (20)"] == pytest.approx(100 * 2 / (2 + 1e-5))
+    assert m["IoU (10)"] == pytest.approx(100 / (1 + 1e-5))
+    with pytest.raises(ValueError, match="ground-truth K"):
+        pointcloud_metrics(gt, gt, None, mask)
+
+
+def test_metric_directions():
+    assert metric_direction("AbsRel") and not metric_direction("F-Score (10)")
+    assert metric_direction("AbsRel-Edges")
+    with pytest.raises(KeyError, match="direction"):
+        metric_direction("Mystery")
+
+
+def test_kbr_eval_cli(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(1, 50, (4, 16, 24))
+    depth[0, :4] = 0
+    K = np.tile(np.array([[20.0, 0, 12, 0], [0, 20, 8, 0], [0, 0, 1, 0], [0, 0, 0, 1]]), (4, 1, 1))
+    pred = 1 / depth[:, ::2, ::2] * 7.0
+    np.savez(tmp_path / "p.npz", pred=pred)
+    np.savez(tmp_path / "t.npz", depth=depth, K=K)
+    out = tmp_path / "r.yaml"
+    rc = eval_main(["--preds", str(tmp_path / "p.npz"), "--targets", str(tmp_path / "t.npz"), "--align", "lsqr",
+                    "--metrics", "eigen,benchmark,pointcloud", "--out", str(out), "--workers", "2"])
+    assert rc == 0
+    res = yaml.safe_load(out.read_text())
+    assert list(res)[:3] == ["Scale", "Shift", "AbsRel"] and res["AbsRel"] < 10
+    assert "F-Score (10)" in res
+    np.savez(tmp_path / "bad.npz", pred=np.full((3, 8, 12), np.nan))
+    assert eval_main(["--preds", str(tmp_path / "bad.npz"), "--targets", str(tmp_path / "t.npz")]) == 2
+    assert "count mismatch" in capsys.readouterr().err
+    np.savez(tmp_path / "nan.npz", pred=np.full((4, 8, 12), np.nan))
+    assert eval_main(["--preds", str(tmp_path / "nan.npz"), "--targets", str(tmp_path / "t.npz")]) == 2
+    assert "NaN" in capsys.readouterr().err
+    np.savez(tmp_path / "noK.npz", depth=depth)
+    assert eval_main(["--preds", str(tmp_path / "p.npz"), "--targets", str(tmp_path / "noK.npz"),
+                      "--metrics", "pointcloud"]) == 2
+    assert "'K'" in capsys.readouterr().err
