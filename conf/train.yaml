@@ -25,4 +25,5 @@ seed: 42
 evaluate: true        # evaluate the final weights on the data's test split
 resume: true          # resume from <output_dir>/checkpoints/last.ckpt when it exists
 ckpt_path: null
+checkpoint_every_n_steps: null   # also refresh last.ckpt every N steps (long SlowTV epochs: e.g. 2000)
 matmul_precision: highest

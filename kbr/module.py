@@ -33,10 +33,13 @@ class KBRModule(L.LightningModule):
                  ssim_weight: float = 0.85, smooth_weight: float = 1e-3, use_min: bool = True,
                  automask: bool = True, lr: float = 1e-4, weight_decay: float = 1e-3, warmup_steps: int = 1000,
                  decay_fraction: float = 1 / 3, decay_factor: float = 0.1, log_images_every_n_steps: int = 200,
-                 viz_dir: str | None = None):
+                 viz_dir: str | None = None, channels_last: bool = False):
         super().__init__()
         self.save_hyperparameters(ignore=["depth_net", "pose_net", "ar_aug"])
         self.depth_net, self.pose_net, self.ar_aug = depth_net, pose_net, ar_aug
+        if channels_last:  # faster convolutions on CPU (oneDNN) and on tensor cores
+            self.depth_net.to(memory_format=torch.channels_last)
+            self.pose_net.to(memory_format=torch.channels_last)
         self.viz_dir = Path(viz_dir) if viz_dir else None
         self._aug_rng = random.Random(0)
 

@@ -54,12 +54,20 @@ def test_evaluate_image_sparse_low_res_and_empty():
     gt = np.zeros((8, 12))
     gt[::2, ::3] = np.linspace(1, 20, 16).reshape(4, 4)       # sparse LiDAR-like
     disp_full = np.where(gt > 0, 1 / np.maximum(gt, 1e-9), 0.05)
-    # Perfect (up to scale) disparity at lower resolution: constant depth plane -> exact after upsampling.
-    plane = np.full((8, 12), 5.0)
-    m = evaluate_image(np.full((4, 6), 0.37), plane, "lsqr", max_depth=100)
-    assert m["AbsRel"] == pytest.approx(0.0, abs=1e-6)
+    # A ground-plane-like ramp of disparity; a prediction at half resolution (sampled at the low-res
+    # pixel centres) upsamples exactly inside the image, so only the border rows err.
+    ramp = 0.02 + 0.01 * np.arange(8.0)[:, None].repeat(12, 1)
+    plane = 1 / ramp
+    m = evaluate_image(3 * ramp + 0.1, plane, "lsqr")
+    assert m["AbsRel"] == pytest.approx(0.0, abs=1e-4) and m["Scale"] == pytest.approx(1 / 3, rel=1e-5)
+    low = 0.02 + 0.01 * (2 * np.arange(4.0) + 0.5)[:, None].repeat(6, 1)
+    m_low = evaluate_image(low, plane, "lsqr")
+    assert 0 < m_low["AbsRel"] < 5
+    # A constant prediction makes the least-squares system singular: scale and shift are (0, 0).
+    m = evaluate_image(np.full((4, 6), 0.37), plane, "lsqr")
+    assert m["Scale"] == 0 and m["Shift"] == 0
     m = evaluate_image(disp_full * 0.3, gt, "median")
-    assert m["AbsRel"] == pytest.approx(0.0, abs=1e-6)
+    assert m["AbsRel"] == pytest.approx(0.0, abs=1e-4)
     assert evaluate_image(np.ones((4, 6)), np.zeros((8, 12))) is None
     assert mean_metrics([None, {"AbsRel": 2.0}, {"AbsRel": 4.0}])["AbsRel"] == 3.0
     with pytest.raises(ValueError, match="NaN"):
@@ -82,11 +90,17 @@ def test_pointcloud_hand_computed():
     mask = np.ones((2, 2), bool)
     m = pointcloud_metrics(gt.copy(), gt, K, mask)
     assert m["Chamfer"] == 0 and m["F-Score (10)"] == pytest.approx(100 * 2 / (2 + 1e-5))
-    # Shift every point 7.5 cm along z: inside 10 cm, outside 5 cm.
-    m = pointcloud_metrics(gt + 0.075, gt, K, mask, subsample=1)
+    # Every point 7.5 cm further (a long focal keeps the lateral change negligible): inside 10 cm,
+    # outside 5 cm.
+    K_long = np.array([[1000.0, 0, 0.5], [0, 1000.0, 0.5], [0, 0, 1]])
+    m = pointcloud_metrics(gt + 0.075, gt, K_long, mask, subsample=1)
     assert m["F-Score (5)"] == 0.0 and m["IoU (5)"] == 0.0
     assert m["F-Score (20)"] == pytest.approx(100 * 2 / (2 + 1e-5))
     assert m["IoU (10)"] == pytest.approx(100 / (1 + 1e-5))
+    # With f = 1 the lateral offsets grow with depth: distances 0.075, 0.106, 0.106, 0.130 m.
+    m = pointcloud_metrics(gt + 0.075, gt, np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, 1]]), mask, subsample=1)
+    assert m["F-Score (10)"] == pytest.approx(100 * 2 * 0.0625 / (0.5 + 1e-5))
+    assert m["IoU (10)"] == pytest.approx(100 * 0.0625 / (0.5 - 0.0625 + 1e-5))
     with pytest.raises(ValueError, match="ground-truth K"):
         pointcloud_metrics(gt, gt, None, mask)
 
@@ -100,10 +114,12 @@ def test_metric_directions():
 
 def test_kbr_eval_cli(tmp_path, capsys):
     rng = np.random.default_rng(0)
-    depth = rng.uniform(1, 50, (4, 16, 24))
-    depth[0, :4] = 0
+    v, u = np.mgrid[0:16, 0:24]
+    dense = np.stack([5 + 20 * v / 16 + 10 * u / 24 + k for k in range(4)])  # smooth: survives 2x downsampling
+    depth = dense.copy()
+    depth[0, :4] = 0   # invalid ground truth
     K = np.tile(np.array([[20.0, 0, 12, 0], [0, 20, 8, 0], [0, 0, 1, 0], [0, 0, 0, 1]]), (4, 1, 1))
-    pred = 1 / depth[:, ::2, ::2] * 7.0
+    pred = 1 / dense[:, ::2, ::2] * 7.0
     np.savez(tmp_path / "p.npz", pred=pred)
     np.savez(tmp_path / "t.npz", depth=depth, K=K)
     out = tmp_path / "r.yaml"

@@ -22,3 +22,4 @@ warmup_steps: 1500
 decay_fraction: 0.333    # x0.1 for the final 20 of 60 epochs
 decay_factor: 0.1
 log_images_every_n_steps: 1000
+channels_last: true

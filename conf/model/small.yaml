@@ -12,13 +12,14 @@ pose_net:
   pretrained: false
   learn_K: ${method.learn_K}
   out_scale: 0.01
-  hidden: 64
+  hidden: 256
 fwd_pose: ${method.fwd_pose}
 min_depth: 0.1
 max_depth: 100.0
 lr: 5.0e-4
 weight_decay: 1.0e-3
-warmup_steps: 100
+warmup_steps: 50
 decay_fraction: 0.333
 decay_factor: 0.1
 log_images_every_n_steps: 100
+channels_last: true

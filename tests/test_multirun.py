@@ -1,0 +1,30 @@
+"""A real (tiny) Hydra multirun on CPU: one sweep folder, per-seed results, the Rank/Δ table."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from conftest import tiny_overrides
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_multirun_two_variants_two_seeds(tiny_synthetic, tmp_path):
+    sweep = tmp_path / "sweep"
+    over = [o for o in tiny_overrides(tiny_synthetic, tmp_path / "unused") if not o.startswith("hydra.run.dir")]
+    cmd = [sys.executable, str(ROOT / "train.py"), "-m", "+experiment=kbr,ablate_araug", "seed=0,1",
+           *over, "+trainer.fast_dev_run=true", "logger=none", f"hydra.sweep.dir={sweep}"]
+    env = dict(os.environ, WANDB_MODE="disabled", PYTHONPATH=str(ROOT))
+    r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for variant in ("base", "no_ar_aug"):
+        for seed in ("000", "001"):
+            res = yaml.safe_load((sweep / variant / seed / "results" / "synthetic_last_lsqr.yaml").read_text())
+            assert res["AbsRel"] > 0
+    md = (sweep / "rank_delta.md").read_text()
+    assert "no_ar_aug" in md and "base" in md
+    header, base_row, other = (sweep / "rank_delta.csv").read_text().splitlines()
+    assert header.startswith("variant,Rank,Delta,synthetic/AbsRel")
+    assert base_row.split(",")[0] == "base" and float(base_row.split(",")[2]) == 0.0
