@@ -1,0 +1,41 @@
+# The embedded SlowTV-like procedural dataset, rendered on first use (about a minute on 2 cores).
+_target_: kbr.datamodule.VideoDataModule
+name: synthetic
+prepare:
+  _target_: kbr.data.synthetic.ensure_synthetic_dataset
+  _partial_: true
+  root: ${data.root}
+  seed: 0
+  n_train_seqs: 12
+  n_test_seqs: 4
+  frames_per_seq: 64
+  test_frames_per_seq: 12
+  keep: 32          # keep the first 32 of every 40 frames: SlowTV-like gaps the loader must handle
+  every: 40
+  driving_fraction: 0.35
+  val_fraction: 0.1
+  version: 4
+dataset:
+  _target_: kbr.data.base.SlowTVDataset
+  _partial_: true
+  root: ${data.root}
+  split: all
+  shape: [96, 160]
+  portrait_shape: [160, 96]
+  max_offset: {natural: 5, driving: 1}   # hand-held video: wide gaps; automotive: +-1
+  name: synthetic
+root: ${paths.data_dir}/synthetic_v4
+ref_shape: [96, 160]    # AR-Aug target pixel count
+batch_size: 8
+num_workers: 1
+seed: ${seed}
+randomize_supports: ${method.rand_supp}
+augment:
+  _target_: kbr.augment.PhotometricAug
+  p_flip: 0.5
+  p_jitter: 0.5
+eval:
+  n_pixels: 15360       # network input of about 96x160 pixels, aspect ratio kept
+  min_depth: 0.001
+  max_depth: 100
+  aligns: [lsqr, median]

@@ -1,0 +1,250 @@
+"""Monocular video datasets: target frame + (-k, +k) supports, resized in the worker.
+
+``VideoDataset`` holds everything shared by the video loaders (support sampling, bounded redraws
+on missing or unreadable frames, resizing with exact intrinsics, flip/jitter); subclasses only say
+where frames live. File handles are never opened in ``__init__``: everything is read per item.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from kbr.augment import PhotometricAug, sample_support_offset
+from kbr.geometry import scale_intrinsics
+
+log = logging.getLogger(__name__)
+cv2.setNumThreads(0)  # workers already parallelise; OpenCV threads would oversubscribe the cores
+
+
+class FrameError(RuntimeError):
+    """A single frame could not be used (missing, in a gap, unreadable): the sample is redrawn."""
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """RGB uint8 (H, W, 3); raises FrameError naming the file when it is missing or unreadable."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FrameError(f"unreadable or missing image '{path}'")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def resize_image(img: np.ndarray, shape: tuple[int, int] | None) -> tuple[np.ndarray, float, float]:
+    """Resize to (h, w) with area interpolation when shrinking; returns image and (sx, sy)."""
+    if shape is None or tuple(img.shape[:2]) == tuple(shape):
+        return img, 1.0, 1.0
+    h, w = shape
+    interp = cv2.INTER_AREA if h < img.shape[0] else cv2.INTER_LINEAR
+    return cv2.resize(img, (w, h), interpolation=interp), w / img.shape[1], h / img.shape[0]
+
+
+def read_intrinsics(path: str | Path) -> np.ndarray:
+    """A 4x4 (or 3x3) intrinsics text file -> 4x4 float64, validated."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing intrinsics file '{path}' (expected a 4x4 matrix of floats)")
+    try:
+        K = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    except ValueError as e:
+        raise ValueError(f"malformed intrinsics file '{path}': {e}. Expected a 4x4 matrix of floats") from e
+    if K.shape == (3, 3):
+        K4 = np.eye(4)
+        K4[:3, :3] = K
+        K = K4
+    if K.shape != (4, 4) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"malformed intrinsics file '{path}': got shape {K.shape} with values {K.ravel()[:6]}...; "
+                         "expected a 4x4 matrix with positive fx (row 0) and fy (row 1)")
+    return K
+
+
+class VideoDataset(Dataset):
+    """Base class. Subclasses fill ``self.items`` with (seq, stem) and implement the path hooks."""
+
+    def __init__(self, shape: tuple[int, int] | None = (384, 640), portrait_shape: tuple[int, int] | None = None,
+                 max_offset: int | dict[str, int] = 1,
+                 randomize_supports: bool = True, augment: PhotometricAug | None = None,
+                 max_retries: int = 20, name: str = "video"):
+        self.shape = tuple(shape) if shape is not None else None
+        self.portrait_shape = tuple(portrait_shape) if portrait_shape is not None else None
+        self.max_offset = max_offset
+        self.randomize_supports = randomize_supports
+        self.augment = augment or PhotometricAug(p_flip=0.0, p_jitter=0.0)
+        self.max_retries = max_retries
+        self.name = name
+        self.items: list[tuple[str, str]] = []
+        self.n_redraws = 0
+        self._native: dict[str, tuple[int, int]] = {}
+        self._by_group: dict | None = None
+
+    # --- hooks -------------------------------------------------------------------------------
+    def image_path(self, seq: str, stem: str) -> Path:
+        raise NotImplementedError
+
+    def intrinsics(self, seq: str) -> np.ndarray:
+        raise NotImplementedError
+
+    def category(self, seq: str) -> str:
+        return "default"
+
+    def native_shape(self, seq: str) -> tuple[int, int]:
+        """(h, w) of the sequence's stored frames; read from one frame and cached."""
+        if seq not in self._native:
+            s = next(s for q, s in self.items if q == seq)
+            self._native[seq] = read_image(self.image_path(seq, s)).shape[:2]
+        return self._native[seq]
+
+    def output_shape(self, seq: str) -> tuple[int, int] | None:
+        """Training shape of a sequence: ``portrait_shape`` for portrait frames when set."""
+        if self.portrait_shape is not None:
+            h, w = self.native_shape(seq)
+            if h > w:
+                return self.portrait_shape
+        return self.shape
+
+    def group(self, i: int):
+        """Items of one group share an output shape and may be batched together."""
+        return self.output_shape(self.items[i][0])
+
+    def support_stem(self, seq: str, stem: str, offset: int) -> str:
+        """The stem ``offset`` frames away; FrameError when that frame does not exist (a gap)."""
+        width = len(stem)
+        s = f"{int(stem) + offset:0{width}d}"
+        if int(stem) + offset < 0 or not self.image_path(seq, s).is_file():
+            raise FrameError(f"support frame {seq}/{s} (offset {offset:+d}) does not exist")
+        return s
+
+    # --- items -------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def offset_limit(self, seq: str) -> int:
+        if isinstance(self.max_offset, int):
+            return self.max_offset
+        cat = self.category(seq).lower()
+        for key, val in dict(self.max_offset).items():
+            if cat.startswith(str(key).lower()):
+                return int(val)
+        return int(dict(self.max_offset).get("default", 1))
+
+    def load(self, i: int, rng: np.random.Generator) -> dict:
+        seq, stem = self.items[i]
+        k = sample_support_offset(self.offset_limit(seq), self.randomize_supports, rng)
+        stems = [stem, self.support_stem(seq, stem, -k), self.support_stem(seq, stem, +k)]
+        imgs, K = [], self.intrinsics(seq)
+        for s in stems:
+            img, sx, sy = resize_image(read_image(self.image_path(seq, s)), self.output_shape(seq))
+            imgs.append(img)
+        if len({im.shape for im in imgs}) != 1:
+            raise FrameError(f"frames of {seq} around {stem} differ in size: {[im.shape for im in imgs]}")
+        K = scale_intrinsics(torch.from_numpy(K), sx, sy).numpy()
+        clean, jittered, K = self.augment(np.stack(imgs), K.astype(np.float32), rng)
+        return {"imgs": clean, "imgs_aug": jittered, "K": K, "offsets": torch.tensor([-k, k]),
+                "index": i}
+
+    def _redraw(self, i: int, rng: np.random.Generator) -> int:
+        """Another index of the same group, so the replacement still fits in the batch."""
+        if self._by_group is None:
+            self._by_group = {}
+            for j in range(len(self)):
+                self._by_group.setdefault(self.group(j), []).append(j)
+        same = self._by_group[self.group(i)]
+        return int(same[rng.integers(len(same))])
+
+    def __getitem__(self, i: int) -> dict:
+        # Per-item generator drawn from torch's RNG, which Lightning seeds per worker: reproducible.
+        rng = np.random.default_rng(int(torch.randint(0, 2 ** 31 - 1, (1,)).item()))
+        errors = []
+        for attempt in range(self.max_retries + 1):
+            try:
+                sample = self.load(i, rng)
+                sample["redraws"] = attempt
+                return sample
+            except FrameError as e:
+                errors.append(str(e))
+                self.n_redraws += 1
+                if self.n_redraws == 1 or self.n_redraws % 500 == 0:
+                    log.warning("%s: %s; redrawing the sample (%d redraws so far in this worker)",
+                                self.name, e, self.n_redraws)
+                i = self._redraw(i, rng)
+        raise RuntimeError(f"{self.name}: {self.max_retries + 1} consecutive samples failed to load; "
+                           f"last errors: {errors[-3:]}")
+
+
+class SlowTVDataset(VideoDataset):
+    """SlowTV layout: ``<root>/<seq>/<stem>.png``, ``<root>/<seq>/intrinsics.txt``,
+    ``<root>/splits/<split>/<mode>_files.txt`` with ``<seq> <stem>`` lines and
+    ``<root>/categories.txt`` (one category per sequence, in order). The embedded synthetic dataset
+    uses this same class."""
+
+    ext = ".png"
+
+    def __init__(self, root: str | Path, split: str = "all", mode: str = "train", **kwargs):
+        super().__init__(name=kwargs.pop("name", f"slowtv[{split}/{mode}]"), **kwargs)
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(
+                f"dataset root '{self.root}' does not exist. Expected the SlowTV layout: "
+                "<root>/<seq>/<frame:010d>.png, <root>/<seq>/intrinsics.txt, "
+                "<root>/splits/<split>/{train,val}_files.txt")
+        split_file = self.root / "splits" / split / f"{mode}_files.txt"
+        if not split_file.is_file():
+            avail = sorted(p.name for p in (self.root / "splits").glob("*")) if (self.root / "splits").is_dir() else []
+            raise FileNotFoundError(f"missing split file '{split_file}' (available splits: {avail or 'none'})")
+        self.split_file = split_file
+        self.items = self._parse_split(split_file)
+        if not self.items:
+            raise ValueError(f"split file '{split_file}' is empty: expected lines '<seq> <stem>'")
+        self._K = {seq: read_intrinsics(self.root / seq / "intrinsics.txt") for seq in {s for s, _ in self.items}}
+        cat_file = self.root / "categories.txt"
+        self._cats = cat_file.read_text().split("\n") if cat_file.is_file() else []
+
+    def _parse_split(self, split_file: Path) -> list[tuple[str, str]]:
+        items, missing = [], []
+        listing: dict[str, set[str]] = {}
+        for n, line in enumerate(split_file.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            parts = line.split()
+            if len(parts) < 2:
+                raise ValueError(f"{split_file}:{n}: expected '<seq> <stem>', got '{line}'")
+            seq, stem = parts[0], parts[1]
+            if seq not in listing:
+                d = self.root / seq
+                if not d.is_dir():
+                    raise FileNotFoundError(f"{split_file}:{n}: sequence folder '{d}' does not exist")
+                listing[seq] = {f[: -len(self.ext)] for f in os.listdir(d) if f.endswith(self.ext)}
+            if stem not in listing[seq]:
+                missing.append(f"{seq}/{stem}{self.ext}")
+            items.append((seq, stem))
+        if missing:
+            raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent under "
+                                    f"'{self.root}', e.g. {missing[:3]}")
+        return items
+
+    def image_path(self, seq: str, stem: str) -> Path:
+        return self.root / seq / f"{stem}{self.ext}"
+
+    def intrinsics(self, seq: str) -> np.ndarray:
+        return self._K[seq]
+
+    def category(self, seq: str) -> str:
+        i = int(seq) if seq.isdigit() else -1
+        return self._cats[i].strip() if 0 <= i < len(self._cats) and self._cats[i].strip() else "default"
+
+    # --- ground truth (synthetic data only has it) --------------------------------------------
+    def depth_path(self, seq: str, stem: str) -> Path:
+        return self.root / seq / "depth" / f"{stem}.npy"
+
+    def load_eval(self, i: int) -> dict:
+        """Native-resolution image, ground-truth depth and K for evaluation."""
+        seq, stem = self.items[i]
+        p = self.depth_path(seq, stem)
+        if not p.is_file():
+            raise FileNotFoundError(f"no ground-truth depth '{p}' for test frame {seq}/{stem}")
+        return {"image": read_image(self.image_path(seq, stem)), "depth": np.load(p),
+                "K": self.intrinsics(seq).astype(np.float32), "seq": seq, "stem": stem}
