@@ -1,7 +1,7 @@
 _target_: lightning.Trainer
 accelerator: cpu
 devices: 1
-max_epochs: 6
+max_epochs: 5
 precision: 32
 accumulate_grad_batches: 1
 log_every_n_steps: 10

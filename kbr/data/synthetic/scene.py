@@ -89,15 +89,36 @@ class Scene:
         tex_id = np.full(n, -1)
         textures: list[Texture] = []
 
-        def offer(t, nrm, tex):
+        def offer(t, nrm, tex, idx=None):
             nonlocal t_best
-            better = (t > 1e-4) & (t < t_best)
+            cur = t_best if idx is None else t_best[idx]
+            better = (t > 1e-4) & (t < cur)
             if not better.any():
                 return
-            t_best = np.where(better, t, t_best)
-            normal[better] = nrm[better] if nrm.ndim == 2 else nrm
+            sel = better if idx is None else idx[better]
+            t_best[sel] = t[better]
+            normal[sel] = nrm[better] if nrm.ndim == 2 else nrm
             textures.append(tex)
-            tex_id[better] = len(textures) - 1
+            tex_id[sel] = len(textures) - 1
+
+        Rt = R.T
+        cols, rows = np.arange(w), np.arange(h)
+
+        def candidates(lo, hi):
+            """Pixels whose rays may hit the world box [lo, hi]: the bounding rectangle of its
+            projected corners (exact culling: a convex box in front of the camera projects inside
+            it). None means every pixel (the box straddles the camera plane)."""
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            cam = (corners - o) @ Rt.T
+            if (cam[:, 2] <= 1e-6).any():
+                return None
+            uv = cam[:, :2] / cam[:, 2:] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+            u0, v0 = np.floor(uv.min(0)).astype(int) - 1
+            u1, v1 = np.ceil(uv.max(0)).astype(int) + 1
+            u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, w - 1), min(v1, h - 1)
+            if u0 > u1 or v0 > v1:
+                return np.empty(0, int)
+            return (rows[v0:v1 + 1, None] * w + cols[None, u0:u1 + 1]).ravel()
 
         with np.errstate(divide="ignore", invalid="ignore"):
             # Ground plane y = 0.
@@ -109,33 +130,46 @@ class Scene:
                 t = np.where((y <= 0) & (y >= -wh), t, np.inf)
                 offer(t, np.array([-np.sign(wx), 0.0, 0.0]), tex)
             for lo, hi, tex in self.boxes:
-                t1, t2 = (lo - o) / d, (hi - o) / d
+                idx = candidates(lo, hi)
+                dd = d if idx is None else d[idx]
+                if len(dd) == 0:
+                    continue
+                t1, t2 = (lo - o) / dd, (hi - o) / dd
                 tmin, tmax = np.minimum(t1, t2), np.maximum(t1, t2)
                 t_near, axis = tmin.max(1), tmin.argmax(1)
                 t_far = tmax.min(1)
                 t = np.where((t_near <= t_far) & (t_near > 0), t_near, np.inf)
-                nrm = np.zeros((n, 3))
-                nrm[np.arange(n), axis] = -np.sign(d[np.arange(n), axis])
-                offer(t, nrm, tex)
+                m = np.arange(len(dd))
+                nrm = np.zeros((len(dd), 3))
+                nrm[m, axis] = -np.sign(dd[m, axis])
+                offer(t, nrm, tex, idx)
             for c, r, tex in self.spheres:
+                idx = candidates(c - r, c + r)
+                dd = d if idx is None else d[idx]
+                if len(dd) == 0:
+                    continue
                 oc = o - c
-                b = d @ oc
-                a = (d * d).sum(1)
+                b = dd @ oc
+                a = (dd * dd).sum(1)
                 disc = b * b - a * ((oc * oc).sum() - r * r)
                 t = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / a, np.inf)
-                p = o + t[:, None] * d
-                offer(t, (p - c) / r, tex)
+                p = o + t[:, None] * dd
+                offer(t, (p - c) / r, tex, idx)
             for xz, r, ch, tex in self.cylinders:
+                idx = candidates(np.array([xz[0] - r, -ch, xz[1] - r]), np.array([xz[0] + r, 0.0, xz[1] + r]))
+                dd = d if idx is None else d[idx]
+                if len(dd) == 0:
+                    continue
                 ox, oz = o[0] - xz[0], o[2] - xz[1]
-                a = d[:, 0] ** 2 + d[:, 2] ** 2
-                b = d[:, 0] * ox + d[:, 2] * oz
+                a = dd[:, 0] ** 2 + dd[:, 2] ** 2
+                b = dd[:, 0] * ox + dd[:, 2] * oz
                 disc = b * b - a * (ox * ox + oz * oz - r * r)
                 t = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / a, np.inf)
-                y = o[1] + t * d[:, 1]
+                y = o[1] + t * dd[:, 1]
                 t = np.where((y <= 0) & (y >= -ch), t, np.inf)
-                p = o + t[:, None] * d
-                nrm = np.stack([p[:, 0] - xz[0], np.zeros(n), p[:, 2] - xz[1]], 1) / r
-                offer(t, nrm, tex)
+                p = o + t[:, None] * dd
+                nrm = np.stack([p[:, 0] - xz[0], np.zeros(len(dd)), p[:, 2] - xz[1]], 1) / r
+                offer(t, nrm, tex, idx)
 
         hit = np.isfinite(t_best)
         rgb = np.empty((n, 3))
