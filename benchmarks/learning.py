@@ -21,7 +21,7 @@ import torch
 from hydra.utils import instantiate
 
 from kbr.config import compose_config
-from kbr.eval.evaluate import evaluate_image, evaluate_network, mean_metrics, network_input_shape
+from kbr.eval.evaluate import evaluate_image, evaluate_network, mean_metrics
 
 
 def ground_plane_prior(h: int, w: int) -> np.ndarray:
