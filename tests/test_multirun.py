@@ -28,3 +28,18 @@ def test_multirun_two_variants_two_seeds(tiny_synthetic, tmp_path):
     header, base_row, other = (sweep / "rank_delta.csv").read_text().splitlines()
     assert header.startswith("variant,Rank,Delta,synthetic/AbsRel")
     assert base_row.split(",")[0] == "base" and float(base_row.split(",")[2]) == 0.0
+
+
+def test_ddp_on_cpu_keeps_one_output_folder(tiny_synthetic, tmp_path):
+    """Two DDP ranks under Hydra: one run folder, no per-rank folders, results written once."""
+    run_dir = tmp_path / "run"
+    over = tiny_overrides(tiny_synthetic, run_dir)
+    cmd = [sys.executable, str(ROOT / "train.py"), *over, "trainer.devices=2", "+trainer.strategy=ddp",
+           "+trainer.use_distributed_sampler=false", "trainer.max_epochs=1", "+trainer.limit_train_batches=2",
+           "trainer.limit_val_batches=1"]
+    env = dict(os.environ, WANDB_MODE="disabled", PYTHONPATH=str(ROOT))
+    r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]      # no outputs/ from rank 1
+    assert (run_dir / "checkpoints" / "last.ckpt").is_file()
+    assert (run_dir / "results" / "synthetic_last_lsqr.yaml").is_file()
