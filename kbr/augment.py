@@ -34,7 +34,7 @@ class AspectRatioAug:
     image tensor listed in ``image_keys`` and the intrinsics ``K`` are updated consistently.
     """
 
-    ref_shape: tuple[int, int] = (384, 640)
+    ref_shape: tuple[int, int] | None = (384, 640)   # None: keep the input's own pixel count
     p: float = 0.7
     ratios: tuple[tuple[int, int], ...] = PAPER_ASPECT_RATIOS
     min_coverage: float = 0.5
@@ -54,7 +54,7 @@ class AspectRatioAug:
             cw = ch * r
         cw, ch = max(1, int(round(cw))), max(1, int(round(ch)))
         x0, y0 = (w - cw) // 2, (h - ch) // 2
-        n = self.ref_shape[0] * self.ref_shape[1]
+        n = h * w if self.ref_shape is None else self.ref_shape[0] * self.ref_shape[1]
         out_h = round_to_multiple(math.sqrt(n / r), self.multiple, 2 * self.multiple)
         out_w = round_to_multiple(math.sqrt(n * r), self.multiple, 2 * self.multiple)
         return y0, x0, ch, cw, out_h, out_w

@@ -23,7 +23,7 @@ class VideoDataModule(L.LightningDataModule):
                  batch_size: int = 8, num_workers: int = 2, randomize_supports: bool = True,
                  augment: PhotometricAug | None = None, val_mode: str | None = "val", test_mode: str | None = "test",
                  seed: int = 0, eval: dict | None = None, root: str | None = None,
-                 ref_shape: tuple[int, int] | None = None):
+                 ref_shape: tuple[int, int] | None = None, samples_per_epoch: dict[str, int] | None = None):
         super().__init__()
         self.dataset_fn, self.prepare_fn, self.name = dataset, prepare, name
         self.batch_size, self.num_workers = batch_size, num_workers
@@ -31,6 +31,7 @@ class VideoDataModule(L.LightningDataModule):
         self.val_mode, self.test_mode, self.seed = val_mode, test_mode, seed
         self.eval_cfg = dict(eval or {})
         self.root, self.ref_shape = root, ref_shape  # informational: read by configs and tools
+        self.samples_per_epoch = dict(samples_per_epoch or {})
         self.train_set = self.val_set = None
 
     def prepare_data(self) -> None:
@@ -50,8 +51,11 @@ class VideoDataModule(L.LightningDataModule):
         rank, world = 0, 1
         if self.trainer is not None:
             rank, world = self.trainer.global_rank, self.trainer.world_size
+        mix = shuffle and bool(self.samples_per_epoch) and hasattr(ds, "source")
         sampler = GroupedBatchSampler([ds.group(i) for i in range(len(ds))], self.batch_size, shuffle=shuffle,
-                                      drop_last=shuffle, seed=self.seed, rank=rank, world_size=world)
+                                      drop_last=shuffle, seed=self.seed, rank=rank, world_size=world,
+                                      sources=[ds.source(i) for i in range(len(ds))] if mix else None,
+                                      samples_per_source=self.samples_per_epoch if mix else None)
         if self.trainer is not None:
             sampler.set_epoch(self.trainer.current_epoch)
         return DataLoader(ds, batch_sampler=sampler, num_workers=self.num_workers,

@@ -84,3 +84,12 @@ def test_support_offset_sampling():
     assert {sample_support_offset(5, False, rng) for _ in range(50)} == {1}
     with pytest.raises(ValueError):
         sample_support_offset(0, True, rng)
+
+
+def test_araug_without_reference_keeps_the_batch_pixel_count():
+    aug = AspectRatioAug(ref_shape=None, p=1.0)
+    g = random.Random(3)
+    for h, w in ((192, 640), (384, 640)):
+        for _ in range(20):
+            *_, oh, ow = aug.sample(h, w, g)
+            assert abs(oh * ow - h * w) / (h * w) < 0.3 and oh % 32 == 0 and ow % 32 == 0

@@ -52,7 +52,9 @@ def run(cfg: DictConfig) -> dict:
     trainer.fit(model, datamodule=datamodule, ckpt_path=find_resume_checkpoint(cfg))
 
     results = {}
-    if cfg.get("evaluate", True) and trainer.is_global_zero:
+    if cfg.get("evaluate", True) and datamodule.test_mode is None:
+        log.info("data '%s' has no test split with ground truth: evaluate with kbr-eval", datamodule.name)
+    elif cfg.get("evaluate", True) and trainer.is_global_zero:
         ev = datamodule.eval_cfg
         device = next(model.depth_net.parameters()).device
         results = evaluate_network(model.depth_net, datamodule.test_items(), n_pixels=int(ev.get("n_pixels", 384 * 640)),

@@ -1,0 +1,35 @@
+# The paper's training mix, drawn afresh every epoch: 30k SlowTV + 15k KITTI Eigen-Benchmark
+# (+ 15k Mannequin Challenge once its loader lands). Batches are single-dataset and interleaved.
+_target_: kbr.datamodule.VideoDataModule
+name: kbr_mix
+dataset:
+  _target_: kbr.data.mix.mixed_dataset
+  _partial_: true
+  datasets:
+    slow_tv:
+      _target_: kbr.data.base.SlowTVDataset
+      _partial_: true
+      root: ${paths.data_dir}/slow_tv
+      split: all
+      shape: [384, 640]
+      max_offset: {natural: 5, underwater: 5, driving: 1}
+      name: slow_tv
+    kitti:
+      _target_: kbr.data.kitti.KittiRawDataset
+      _partial_: true
+      root: ${paths.data_dir}/kitti_raw_sync
+      split: eigen_benchmark
+      shape: [192, 640]
+      name: kitti
+samples_per_epoch: {slow_tv: 30000, kitti: 15000}
+ref_shape: null          # AR-Aug keeps each batch's own pixel count (384x640 or 192x640)
+batch_size: 4
+num_workers: 8
+seed: ${seed}
+randomize_supports: ${method.rand_supp}
+augment:
+  _target_: kbr.augment.PhotometricAug
+  p_flip: 0.5
+  p_jitter: 0.5
+val_mode: val
+test_mode: null          # zero-shot evaluation runs through kbr-eval

@@ -1,0 +1,76 @@
+"""KITTI raw (synced) monocular loader: ``<root>/<date>/<drive>_sync/image_0{2,3}/data/<frame:010d>.png``.
+
+Split lines are ``<date>/<drive>_sync <frame> <l|r>`` (l = image_02, r = image_03). Copies of the
+published eigen_benchmark (KBR's training split) and eigen_zhou splits ship with the package.
+Automotive video: the support offset is always +-1. Intrinsics are the usual fixed normalised K
+(fx = 0.58 W, fy = 1.92 H, principal point at the image centre), scaled to the loaded size.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from kbr.data.base import VideoDataset
+
+SPLITS_DIR = Path(__file__).resolve().parent / "splits" / "kitti_raw_sync"
+CAMERAS = {"l": "image_02", "r": "image_03"}
+NORMALISED_K = (0.58, 1.92, 0.5, 0.5)
+
+
+class KittiRawDataset(VideoDataset):
+    def __init__(self, root: str | Path, split: str = "eigen_benchmark", mode: str = "train",
+                 split_file: str | Path | None = None, **kwargs):
+        kwargs.setdefault("max_offset", 1)
+        super().__init__(name=kwargs.pop("name", f"kitti[{split}/{mode}]"), **kwargs)
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(
+                f"KITTI raw root '{self.root}' does not exist. Expected the raw (synced) layout "
+                "<root>/<date>/<date>_drive_<id>_sync/image_0{2,3}/data/<frame:010d>.png "
+                "(download the raw data from the KITTI website, 'synced+rectified' version)")
+        self.split_file = Path(split_file) if split_file else SPLITS_DIR / split / f"{mode}_files.txt"
+        if not self.split_file.is_file():
+            raise FileNotFoundError(f"missing KITTI split file '{self.split_file}' "
+                                    f"(shipped splits: {sorted(p.name for p in SPLITS_DIR.iterdir())})")
+        self.items = self._parse_split()
+
+    def _parse_split(self) -> list[tuple[str, str]]:
+        items, missing, listing = [], [], {}
+        for n, line in enumerate(self.split_file.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            parts = line.split()
+            if len(parts) != 3 or parts[2] not in CAMERAS or not parts[1].isdigit():
+                raise ValueError(f"{self.split_file}:{n}: expected '<date>/<drive>_sync <frame> <l|r>', got '{line}'")
+            seq = f"{parts[0]}:{parts[2]}"
+            stem = f"{int(parts[1]):010d}"
+            if seq not in listing:
+                d = self.root / parts[0] / CAMERAS[parts[2]] / "data"
+                if not d.is_dir():
+                    raise FileNotFoundError(f"{self.split_file}:{n}: drive folder '{d}' does not exist")
+                listing[seq] = {f[:-4] for f in os.listdir(d) if f.endswith(".png")}
+            if stem not in listing[seq]:
+                missing.append(str(self.image_path(seq, stem)))
+            items.append((seq, stem))
+        if missing:
+            raise FileNotFoundError(f"split '{self.split_file}' names {len(missing)} frames absent under "
+                                    f"'{self.root}', e.g. {missing[:3]}")
+        if not items:
+            raise ValueError(f"split file '{self.split_file}' is empty")
+        return items
+
+    def image_path(self, seq: str, stem: str) -> Path:
+        drive, side = seq.rsplit(":", 1)
+        return self.root / drive / CAMERAS[side] / "data" / f"{stem}.png"
+
+    def category(self, seq: str) -> str:
+        return "driving"
+
+    def intrinsics(self, seq: str) -> np.ndarray:
+        h, w = self.native_shape(seq)
+        fx, fy, cx, cy = NORMALISED_K
+        K = np.eye(4)
+        K[0, 0], K[1, 1], K[0, 2], K[1, 2] = fx * w, fy * h, cx * w, cy * h
+        return K

@@ -1,0 +1,105 @@
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from kbr.data.kitti import KittiRawDataset
+from kbr.data.mix import MixedDataset
+from kbr.data.sampler import GroupedBatchSampler
+
+
+def make_kitti(root: Path, drives=("2011_09_26/2011_09_26_drive_0001_sync", "2011_09_26/2011_09_26_drive_0002_sync"),
+               n=6, h=40, w=128) -> Path:
+    lines = []
+    for d in drives:
+        for cam in ("image_02", "image_03"):
+            folder = root / d / cam / "data"
+            folder.mkdir(parents=True)
+            for f in range(n):
+                cv2.imwrite(str(folder / f"{f:010d}.png"), np.full((h, w, 3), 10 * f, np.uint8))
+        lines += [f"{d} {f} l" for f in range(1, n - 1)] + [f"{d} 2 r"]
+    split = root / "split.txt"
+    split.write_text("\n".join(lines) + "\n")
+    return split
+
+
+def test_kitti_loader(tmp_path):
+    split = make_kitti(tmp_path)
+    ds = KittiRawDataset(tmp_path, split_file=split, shape=(32, 96), randomize_supports=True)
+    assert len(ds) == 2 * 4 + 2
+    torch.manual_seed(0)
+    s = ds[0]
+    assert s["imgs"].shape == (3, 3, 32, 96)
+    assert s["offsets"].tolist() == [-1, 1]              # automotive: always +-1
+    # Frame f is filled with 10 f: target 1, supports 0 and 2.
+    assert torch.allclose(s["imgs"][:, 0, 0, 0] * 255, torch.tensor([10.0, 0.0, 20.0]), atol=0.6)
+    K = s["K"]
+    # Normalised K scaled to the 96-pixel-wide load (half-pixel convention of scale_intrinsics).
+    assert K[0, 0] == pytest.approx(0.58 * 96, rel=1e-5) and K[1, 1] == pytest.approx(1.92 * 32, rel=1e-5)
+    assert K[0, 2] == pytest.approx((0.5 * 128 + 0.5) * 0.75 - 0.5, rel=1e-5)
+    assert ds.items[-1] == ("2011_09_26/2011_09_26_drive_0002_sync:r", "0000000002")
+
+
+def test_kitti_bad_inputs(tmp_path):
+    with pytest.raises(FileNotFoundError, match="raw .synced. layout|does not exist"):
+        KittiRawDataset(tmp_path / "missing")
+    split = make_kitti(tmp_path)
+    split.write_text(split.read_text() + "2011_09_26/2011_09_26_drive_0001_sync 99 l\n")
+    with pytest.raises(FileNotFoundError, match="0000000099"):
+        KittiRawDataset(tmp_path, split_file=split)
+    split.write_text("2011_09_26/2011_09_26_drive_0001_sync 3 x\n")
+    with pytest.raises(ValueError, match="expected"):
+        KittiRawDataset(tmp_path, split_file=split)
+
+
+def test_shipped_kitti_splits():
+    from kbr.data.kitti import SPLITS_DIR
+
+    lines = (SPLITS_DIR / "eigen_zhou" / "test_files.txt").read_text().splitlines()
+    assert len(lines) == 700 and lines[0].split()[2] in "lr"
+
+
+class Fake(torch.utils.data.Dataset):
+    def __init__(self, n, shape):
+        self.n, self.shape = n, shape
+
+    def __len__(self):
+        return self.n
+
+    def group(self, i):
+        return self.shape
+
+    def __getitem__(self, i):
+        return {"i": i}
+
+
+def test_mix_per_epoch_subsets_single_dataset_batches_ddp():
+    mix = MixedDataset({"slow_tv": Fake(100, (384, 640)), "kitti": Fake(40, (192, 640))})
+    groups = [mix.group(i) for i in range(len(mix))]
+    sources = [mix.source(i) for i in range(len(mix))]
+    kw = dict(batch_size=4, seed=7, sources=sources, samples_per_source={"slow_tv": 20, "kitti": 8})
+    s = GroupedBatchSampler(groups, **kw)
+    e0 = list(s)
+    assert len(e0) == 5 + 2
+    assert all(len({sources[i] for i in b}) == 1 for b in e0)
+    assert Counter(sources[i] for b in e0 for i in b) == {"slow_tv": 20, "kitti": 8}
+    s.set_epoch(1)
+    e1 = list(s)
+    assert {i for b in e1 for i in b} != {i for b in e0 for i in b}   # a fresh subset each epoch
+    s.set_epoch(0)
+    assert list(s) == e0                                             # reproducible from the seed
+    # Over many epochs the whole of the large dataset is seen.
+    seen = set()
+    for ep in range(30):
+        s.set_epoch(ep)
+        seen |= {i for b in s for i in b if sources[i] == "slow_tv"}
+    assert len(seen) == 100
+    r = [list(GroupedBatchSampler(groups, rank=k, world_size=2, **kw)) for k in (0, 1)]
+    assert len(r[0]) == len(r[1]) == 3
+    assert not {tuple(b) for b in r[0]} & {tuple(b) for b in r[1]}
+    with pytest.raises(KeyError, match="unknown datasets"):
+        GroupedBatchSampler(groups, batch_size=4, sources=sources, samples_per_source={"mc": 3})
+    assert mix[45]["index"] == 45 and mix.locate(105) == (1, 5)
