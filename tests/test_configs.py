@@ -80,7 +80,7 @@ def test_pretrained_offline_fails_clearly(monkeypatch):
 def test_kbr_mix_composes_and_reports_missing_roots(tmp_path, monkeypatch):
     monkeypatch.setenv("KBR_DATA_DIR", str(tmp_path))
     cfg = compose_train(["+experiment=kbr", "data=kbr_mix", "model=kbr"])
-    assert dict(cfg.data.samples_per_epoch) == {"slow_tv": 30000, "kitti": 15000}
+    assert dict(cfg.data.samples_per_epoch) == {"slow_tv": 30000, "mannequin": 15000, "kitti": 15000}
     assert cfg.data.dataset.datasets.kitti.shape == [192, 640]
     aug = instantiate(cfg.aug.aspect_ratio)
     assert aug.ref_shape is None

@@ -103,3 +103,56 @@ def test_mix_per_epoch_subsets_single_dataset_batches_ddp():
     with pytest.raises(KeyError, match="unknown datasets"):
         GroupedBatchSampler(groups, batch_size=4, sources=sources, samples_per_source={"mc": 3})
     assert mix[45]["index"] == 45 and mix.locate(105) == (1, 5)
+
+
+def make_mannequin(root: Path, seqs=("aaa", "bbb"), n=8, h=36, w=64, offset=3, mode="train") -> Path:
+    lines = []
+    for k, seq in enumerate(seqs):
+        d = root / mode / seq
+        d.mkdir(parents=True)
+        calib = [f"{n} {offset}"]
+        for i in range(n):
+            cv2.imwrite(str(d / f"{offset + i:05d}.jpg"), np.full((h, w, 3), 20 * i, np.uint8))
+            np.save(d / f"{offset + i:05d}.npy", np.full((h, w), 2.0 + i, np.float32))
+            calib += [f"0 {h} 0 {w}", f"{50 + i} {51 + i} {w / 2} {h / 2 + k}", "1 0 0", "0 1 0", "0 0 1", f"0 0 {0.1 * i}"]
+        (d / "calibration.txt").write_text("\n".join(calib) + "\n")
+        lines += [f"{seq} {offset + i:05d}" for i in range(2, n - 2)]
+    (root / "split.txt").write_text("\n".join(lines) + "\n")
+    return root / "split.txt"
+
+
+def test_mannequin_loader(tmp_path):
+    from kbr.data.mannequin import MannequinDataset, read_calibration
+
+    split = make_mannequin(tmp_path)
+    ds = MannequinDataset(tmp_path, mode="train", split_file=split, shape=(36, 64))
+    assert len(ds) == 8
+    torch.manual_seed(1)
+    ks = set()
+    for i in range(len(ds)):
+        s = ds[i]
+        ks.add(int(s["offsets"][1]))
+        seq, stem = ds.items[s["index"]]
+        i_frame = int(stem) - 3
+        assert s["K"][0, 0] == pytest.approx(50 + i_frame)          # per-frame intrinsics
+    assert ks <= {1, 2, 3, 4, 5} and len(ks) > 1
+    item = ds.load_eval(0)
+    assert item["depth"][0, 0] == pytest.approx(2.0 + 2)
+    calib = read_calibration(tmp_path / "train" / "bbb" / "calibration.txt")
+    assert calib["00003"]["K"][1, 2] == pytest.approx(36 / 2 + 1) and calib["00010"]["T"][2, 3] == pytest.approx(0.7)
+
+
+def test_mannequin_bad_calibration_is_a_logged_redraw(tmp_path):
+    from kbr.data.mannequin import MannequinDataset, read_calibration
+
+    split = make_mannequin(tmp_path)
+    cal = tmp_path / "train" / "aaa" / "calibration.txt"
+    cal.write_text("\n".join(cal.read_text().splitlines()[:20]) + "\n")     # too few lines
+    with pytest.raises(ValueError, match="expected 1 \\+ 6 x 8"):
+        read_calibration(cal)
+    ds = MannequinDataset(tmp_path, mode="train", split_file=split, shape=(36, 64))
+    torch.manual_seed(0)
+    s = ds[0]                                   # 'aaa' is unusable: the sample comes from 'bbb'
+    assert ds.items[s["index"]][0] == "bbb" and s["redraws"] >= 1
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        MannequinDataset(tmp_path / "nope")

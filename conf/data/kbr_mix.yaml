@@ -1,5 +1,5 @@
-# The paper's training mix, drawn afresh every epoch: 30k SlowTV + 15k KITTI Eigen-Benchmark
-# (+ 15k Mannequin Challenge once its loader lands). Batches are single-dataset and interleaved.
+# The paper's training mix, drawn afresh every epoch: 30k SlowTV + 15k Mannequin Challenge +
+# 15k KITTI Eigen-Benchmark. Batches are single-dataset and interleaved.
 _target_: kbr.datamodule.VideoDataModule
 name: kbr_mix
 dataset:
@@ -14,6 +14,13 @@ dataset:
       shape: [384, 640]
       max_offset: {natural: 5, underwater: 5, driving: 1}
       name: slow_tv
+    mannequin:
+      _target_: kbr.data.mannequin.MannequinDataset
+      _partial_: true
+      root: ${paths.data_dir}/MannequinChallenge
+      shape: [384, 640]
+      max_offset: 5
+      name: mannequin
     kitti:
       _target_: kbr.data.kitti.KittiRawDataset
       _partial_: true
@@ -21,7 +28,7 @@ dataset:
       split: eigen_benchmark
       shape: [192, 640]
       name: kitti
-samples_per_epoch: {slow_tv: 30000, kitti: 15000}
+samples_per_epoch: {slow_tv: 30000, mannequin: 15000, kitti: 15000}
 ref_shape: null          # AR-Aug keeps each batch's own pixel count (384x640 or 192x640)
 batch_size: 4
 num_workers: 8

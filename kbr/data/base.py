@@ -85,7 +85,7 @@ class VideoDataset(Dataset):
     def image_path(self, seq: str, stem: str) -> Path:
         raise NotImplementedError
 
-    def intrinsics(self, seq: str) -> np.ndarray:
+    def intrinsics(self, seq: str, stem: str) -> np.ndarray:
         raise NotImplementedError
 
     def category(self, seq: str) -> str:
@@ -135,7 +135,7 @@ class VideoDataset(Dataset):
         seq, stem = self.items[i]
         k = sample_support_offset(self.offset_limit(seq), self.randomize_supports, rng)
         stems = [stem, self.support_stem(seq, stem, -k), self.support_stem(seq, stem, +k)]
-        imgs, K = [], self.intrinsics(seq)
+        imgs, K = [], self.intrinsics(seq, stem)
         for s in stems:
             img, sx, sy = resize_image(read_image(self.image_path(seq, s)), self.output_shape(seq))
             imgs.append(img)
@@ -229,7 +229,7 @@ class SlowTVDataset(VideoDataset):
     def image_path(self, seq: str, stem: str) -> Path:
         return self.root / seq / f"{stem}{self.ext}"
 
-    def intrinsics(self, seq: str) -> np.ndarray:
+    def intrinsics(self, seq: str, stem: str) -> np.ndarray:
         return self._K[seq]
 
     def category(self, seq: str) -> str:
@@ -247,4 +247,4 @@ class SlowTVDataset(VideoDataset):
         if not p.is_file():
             raise FileNotFoundError(f"no ground-truth depth '{p}' for test frame {seq}/{stem}")
         return {"image": read_image(self.image_path(seq, stem)), "depth": np.load(p),
-                "K": self.intrinsics(seq).astype(np.float32), "seq": seq, "stem": stem}
+                "K": self.intrinsics(seq, stem).astype(np.float32), "seq": seq, "stem": stem}

@@ -68,7 +68,7 @@ class KittiRawDataset(VideoDataset):
     def category(self, seq: str) -> str:
         return "driving"
 
-    def intrinsics(self, seq: str) -> np.ndarray:
+    def intrinsics(self, seq: str, stem: str) -> np.ndarray:
         h, w = self.native_shape(seq)
         fx, fy, cx, cy = NORMALISED_K
         K = np.eye(4)
