@@ -156,3 +156,21 @@ def test_mannequin_bad_calibration_is_a_logged_redraw(tmp_path):
     assert ds.items[s["index"]][0] == "bbb" and s["redraws"] >= 1
     with pytest.raises(FileNotFoundError, match="does not exist"):
         MannequinDataset(tmp_path / "nope")
+
+
+def test_reduced_jpeg_decode_matches_full_decode(tmp_path, monkeypatch):
+    from kbr.data.mannequin import MannequinDataset
+
+    split = make_mannequin(tmp_path, h=144, w=256)
+    # Replace the flat frames by textured ones so the comparison means something.
+    rng = np.random.default_rng(0)
+    tex = cv2.resize((rng.random((18, 32, 3)) * 255).astype(np.uint8), (256, 144), interpolation=cv2.INTER_CUBIC)
+    for p in tmp_path.rglob("*.jpg"):
+        cv2.imwrite(str(p), tex, [cv2.IMWRITE_JPEG_QUALITY, 98])
+    ds = MannequinDataset(tmp_path, mode="train", split_file=split, shape=(36, 64), randomize_supports=False)
+    assert ds.decode_reduction("aaa", (36, 64)) == 4
+    fast = ds.load(0, np.random.default_rng(0))
+    monkeypatch.setattr(MannequinDataset, "decode_reduction", lambda self, seq, shape: 1)
+    full = ds.load(0, np.random.default_rng(0))
+    assert torch.allclose(fast["K"], full["K"])
+    assert (fast["imgs"] - full["imgs"]).abs().mean() < 0.02

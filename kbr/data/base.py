@@ -26,9 +26,17 @@ class FrameError(RuntimeError):
     """A single frame could not be used (missing, in a gap, unreadable): the sample is redrawn."""
 
 
-def read_image(path: str | Path) -> np.ndarray:
-    """RGB uint8 (H, W, 3); raises FrameError naming the file when it is missing or unreadable."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+                 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def read_image(path: str | Path, reduce: int = 1) -> np.ndarray:
+    """RGB uint8 (H, W, 3); raises FrameError naming the file when it is missing or unreadable.
+
+    ``reduce`` (2, 4, 8) decodes JPEGs at a fraction of their size directly in the DCT domain:
+    about twice as fast as a full 720p decode (benchmarks/decode.py).
+    """
+    img = cv2.imread(str(path), REDUCED_FLAGS[reduce])
     if img is None:
         raise FrameError(f"unreadable or missing image '{path}'")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -106,6 +114,16 @@ class VideoDataset(Dataset):
                 return self.portrait_shape
         return self.shape
 
+    def decode_reduction(self, seq: str, out_shape: tuple[int, int] | None) -> int:
+        """Largest JPEG DCT reduction (1, 2, 4) that still decodes at least the output size."""
+        if out_shape is None or self.image_path(seq, "0").suffix.lower() not in (".jpg", ".jpeg"):
+            return 1
+        h, w = self.native_shape(seq)
+        r = 1
+        while r < 4 and h >= 2 * r * out_shape[0] and w >= 2 * r * out_shape[1]:
+            r *= 2
+        return r
+
     def group(self, i: int):
         """Items of one group share an output shape and may be batched together."""
         return self.output_shape(self.items[i][0])
@@ -136,8 +154,16 @@ class VideoDataset(Dataset):
         k = sample_support_offset(self.offset_limit(seq), self.randomize_supports, rng)
         stems = [stem, self.support_stem(seq, stem, -k), self.support_stem(seq, stem, +k)]
         imgs, K = [], self.intrinsics(seq, stem)
+        out_shape = self.output_shape(seq)
+        reduce = self.decode_reduction(seq, out_shape)
+        nh, nw = self.native_shape(seq) if reduce > 1 else (None, None)
         for s in stems:
-            img, sx, sy = resize_image(read_image(self.image_path(seq, s)), self.output_shape(seq))
+            img = read_image(self.image_path(seq, s), reduce)
+            # Scale factors from the native frame, whatever size the decoder returned.
+            ih, iw = img.shape[:2]
+            img, sx, sy = resize_image(img, out_shape)
+            if reduce > 1:
+                sx, sy = sx * iw / nw, sy * ih / nh
             imgs.append(img)
         if len({im.shape for im in imgs}) != 1:
             raise FrameError(f"frames of {seq} around {stem} differ in size: {[im.shape for im in imgs]}")

@@ -1,0 +1,1 @@
+"""Build the SlowTV dataset: download, extract and decimate frames, estimate intrinsics, split."""
