@@ -11,7 +11,7 @@ from kbr.cli.slowtv import main as slowtv_main  # noqa: E402
 from kbr.data.synthetic.scene import random_scene, random_trajectory  # noqa: E402
 from kbr.slowtv.builder import BuildConfig, BuildError, build, extract_frames  # noqa: E402
 
-H, W, SRC_FPS, N_SRC = 216, 384, 20, 160
+H, W, SRC_FPS, N_SRC = 216, 384, 20, 200
 FOCAL = 0.8 * W
 
 
@@ -37,7 +37,7 @@ def video_dir(tmp_path_factory):
     return d
 
 
-CFG = BuildConfig(fps=10, trim_s=0.5, keep=25, every=30, colmap_frames=25, colmap_attempts=2, val_gap=3)
+CFG = BuildConfig(fps=10, trim_s=0.5, keep=40, every=45, colmap_frames=40, colmap_attempts=3, val_gap=3)
 
 
 def test_build_end_to_end(video_dir, tmp_path):
@@ -47,8 +47,8 @@ def test_build_end_to_end(video_dir, tmp_path):
     status = build(video_dir, out, CFG, cats, progress=False)
     assert status == {"00000": "ok"}
     stems = sorted(p.stem for p in (out / "00000").glob("*.png"))
-    # 8 s of video, 0.5 s trimmed at each end: 70 samples at 10 fps; keep 25 of every 30.
-    expected = [f"{n:010d}" for n in range(70) if n % 30 < 25]
+    # 10 s of video, 0.5 s trimmed at each end: 90 samples at 10 fps; keep 40 of every 45.
+    expected = [f"{n:010d}" for n in range(90) if n % 45 < 40]
     assert stems == expected
     img = cv2.imread(str(out / "00000" / f"{stems[0]}.png"))
     assert img.shape == (H, W, 3)

@@ -166,6 +166,10 @@ def colmap_intrinsics(frames: list[Path], work: Path, min_registered: float = 0.
         return None
     cam = next(iter(best.cameras.values()))
     f, cx, cy = cam.params[:3]
+    prior = 1.2 * max(cam.width, cam.height)   # COLMAP's initial focal without EXIF data
+    if abs(f / prior - 1) < 0.01:
+        log.warning("COLMAP left the focal length at its prior (%.1f px): not constrained by these frames", f)
+        return None
     K = np.eye(4)
     # The radial coefficient is not part of K: the skew slots stay 0.
     K[0, 0] = K[1, 1] = f
