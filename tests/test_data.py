@@ -127,3 +127,21 @@ def test_synthetic_dataset_is_deterministic_and_checked(tmp_path):
         ensure_synthetic_dataset(tmp_path / "a", seed=2, **kw)
     cats = (a / "categories.txt").read_text().split()
     assert set(cats) == {"Natural", "Driving"}
+
+
+def test_prepare_converts_to_training_size_jpeg(tiny_synthetic, tmp_path):
+    from kbr.cli.prepare import main as prepare_main
+
+    out = tmp_path / "jpg"
+    assert prepare_main(["slowtv", "--root", str(tiny_synthetic), "--out", str(out), "--shape", "64", "96",
+                         "--workers", "1"]) == 0
+    src = SlowTVDataset(tiny_synthetic, shape=(64, 96), max_offset=1, randomize_supports=False)
+    dst = SlowTVDataset(out, shape=(64, 96), max_offset=1, randomize_supports=False, ext=".jpg")
+    assert len(src) == len(dst)
+    for i in (1, len(src) - 2):   # a middle frame of the first and of the last training sequence
+        a, b = src.load(i, np.random.default_rng(0)), dst.load(i, np.random.default_rng(0))
+        # Same final shape, the same K (rescaled exactly), nearly the same pixels.
+        assert a["imgs"].shape == b["imgs"].shape
+        assert torch.allclose(a["K"], b["K"], atol=1e-3)
+        assert (a["imgs"] - b["imgs"]).abs().mean() < 0.03
+    assert prepare_main(["slowtv", "--root", str(tmp_path / "none"), "--out", str(out)]) == 2

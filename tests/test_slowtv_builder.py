@@ -86,3 +86,11 @@ def test_bad_videos(tmp_path):
     status = build(flat, tmp_path / "out", CFG, progress=False)
     assert "COLMAP could not estimate" in status["00000"]
     assert slowtv_main(["build", "--videos", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_url_list_offline_is_a_clear_skip(tmp_path):
+    urls = tmp_path / "urls.txt"
+    urls.write_text("https://www.youtube.com/watch?v=oSmUI3m2kLk\n")
+    status = build(urls, tmp_path / "out", CFG, progress=False)
+    assert list(status) == ["00000"]
+    assert "yt-dlp" in status["00000"] or "online" in status["00000"]

@@ -207,11 +207,10 @@ class SlowTVDataset(VideoDataset):
     ``<root>/categories.txt`` (one category per sequence, in order). The embedded synthetic dataset
     uses this same class."""
 
-    ext = ".png"
-
-    def __init__(self, root: str | Path, split: str = "all", mode: str = "train", **kwargs):
+    def __init__(self, root: str | Path, split: str = "all", mode: str = "train", ext: str = ".png", **kwargs):
         super().__init__(name=kwargs.pop("name", f"slowtv[{split}/{mode}]"), **kwargs)
         self.root = Path(root)
+        self.ext = ext  # ".jpg" for a root converted by kbr-prepare
         if not self.root.is_dir():
             raise FileNotFoundError(
                 f"dataset root '{self.root}' does not exist. Expected the SlowTV layout: "

@@ -1,0 +1,92 @@
+"""`kbr-prepare slowtv`: one-off conversion of a SlowTV root to training-size JPEG frames.
+
+Decoding 720p PNGs is the usual bottleneck of SS-MDE training (benchmarks/decode.py: about 56
+frames/s per worker for PNG + resize against about 300 for a reduced JPEG decode). The converted
+root keeps the layout (splits, categories, per-sequence intrinsics rescaled exactly) with
+``<seq>/<frame>.jpg`` frames; train on it with ``data.dataset.ext=.jpg``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from kbr.data.base import read_intrinsics
+from kbr.geometry import scale_intrinsics
+
+
+def convert_sequence(args) -> tuple[str, int]:
+    src, dst, shape, quality = args
+    dst.mkdir(parents=True, exist_ok=True)
+    K = read_intrinsics(src / "intrinsics.txt")
+    n, size = 0, None
+    for f in sorted(src.glob("*.png")):
+        out = dst / f"{f.stem}.jpg"
+        if out.is_file():
+            n += 1
+            continue
+        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if img is None:
+            print(f"kbr-prepare: skipping unreadable frame '{f}'", file=sys.stderr)
+            continue
+        size = img.shape[:2]
+        h, w = shape
+        small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        tmp = dst / f".{f.stem}.tmp.jpg"
+        cv2.imwrite(str(tmp), small, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        os.replace(tmp, out)
+        n += 1
+    if size is None:   # everything was already converted: the size comes from any source frame
+        first = next(iter(sorted(src.glob("*.png"))), None)
+        size = cv2.imread(str(first)).shape[:2] if first is not None else shape
+    Ks = scale_intrinsics(torch.from_numpy(K), shape[1] / size[1], shape[0] / size[0]).numpy()
+    tmp = dst / "intrinsics.txt.tmp"
+    np.savetxt(tmp, Ks, fmt="%.6f")
+    os.replace(tmp, dst / "intrinsics.txt")
+    return src.name, n
+
+
+def prepare_slowtv(root: Path, out: Path, shape: tuple[int, int], quality: int = 95, workers: int = 1) -> dict:
+    if not (root / "splits").is_dir():
+        raise FileNotFoundError(f"'{root}' is not a SlowTV root (no splits/ folder)")
+    seqs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "intrinsics.txt").is_file())
+    if not seqs:
+        raise FileNotFoundError(f"no sequence folders with intrinsics.txt under '{root}'")
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(s, out / s.name, shape, quality) for s in seqs]
+    with ProcessPoolExecutor(workers) as ex:
+        done = dict(ex.map(convert_sequence, jobs))
+    shutil.copytree(root / "splits", out / "splits", dirs_exist_ok=True)
+    if (root / "categories.txt").is_file():
+        shutil.copy2(root / "categories.txt", out / "categories.txt")
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kbr-prepare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="dataset", required=True)
+    s = sub.add_parser("slowtv")
+    s.add_argument("--root", required=True, type=Path)
+    s.add_argument("--out", required=True, type=Path)
+    s.add_argument("--shape", nargs=2, type=int, default=[384, 640], metavar=("H", "W"))
+    s.add_argument("--quality", type=int, default=95)
+    s.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    args = p.parse_args(argv)
+    try:
+        done = prepare_slowtv(args.root, args.out, tuple(args.shape), args.quality, args.workers)
+    except FileNotFoundError as e:
+        print(f"kbr-prepare: error: {e}", file=sys.stderr)
+        return 2
+    print(f"converted {sum(done.values())} frames in {len(done)} sequences into {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
