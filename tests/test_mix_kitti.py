@@ -174,3 +174,39 @@ def test_reduced_jpeg_decode_matches_full_decode(tmp_path, monkeypatch):
     full = ds.load(0, np.random.default_rng(0))
     assert torch.allclose(fast["K"], full["K"])
     assert (fast["imgs"] - full["imgs"]).abs().mean() < 0.02
+
+
+def test_kbr_mix_trains_on_all_three_loaders(tiny_synthetic, tmp_path, monkeypatch):
+    """data=kbr_mix end to end on tiny fixtures: SlowTV layout (the embedded data), Mannequin, KITTI."""
+    from conftest import tiny_overrides
+    from kbr.cli.train import run
+    from kbr.config import compose_config
+    from kbr.module import KBRModule
+
+    kitti_split = make_kitti(tmp_path / "kitti", n=8)
+    mc_split = make_mannequin(tmp_path / "mc", n=10, h=72, w=128)
+    (tmp_path / "mc" / "val").symlink_to(tmp_path / "mc" / "train")
+    keep = [o for o in tiny_overrides(tiny_synthetic, tmp_path / "run") if o.split("=")[0] in
+            ("model.depth_net.encoder", "model.pose_net.encoder", "model.pose_net.hidden", "logger",
+             "callbacks.progress", "hydra.run.dir")]
+    d = "data.dataset.datasets"
+    over = keep + [
+        f"{d}.slow_tv.root={tiny_synthetic}", f"{d}.slow_tv.shape=[64,96]",
+        f"{d}.mannequin.root={tmp_path / 'mc'}", f"+{d}.mannequin.split_file={mc_split}", f"{d}.mannequin.shape=[64,96]",
+        f"{d}.kitti.root={tmp_path / 'kitti'}", f"+{d}.kitti.split_file={kitti_split}", f"{d}.kitti.shape=[32,96]",
+        "data=kbr_mix", "data.samples_per_epoch={slow_tv: 4, mannequin: 4, kitti: 4}", "data.batch_size=2",
+        "data.num_workers=0", "data.val_mode=null", "trainer.max_epochs=1", "trainer.limit_val_batches=0"]
+    over = [o for o in over if not o.startswith("data=")]
+    cfg = compose_config(["data=kbr_mix", *over], tmp_path / "run")
+    seen = []
+    orig = KBRModule.forward_losses
+
+    def spy(self, batch):
+        seen.append(tuple(batch["imgs"].shape[-2:]))
+        return orig(self, batch)
+
+    monkeypatch.setattr(KBRModule, "forward_losses", spy)
+    run(cfg)
+    assert len(seen) == 6                    # 12 samples per epoch in batches of 2
+    ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert ckpt["global_step"] == 6
