@@ -81,17 +81,12 @@ def test_warp_plane_with_true_depth_and_pose_reproduces_target():
     K = make_intrinsics([40.0], [40.0], [31.5], [23.5])
     T = pose_vector_to_matrix(torch.tensor([[0.0, 0.02, 0.0]]), torch.tensor([[0.1, 0.0, -0.3]]))
 
-    def render(Tcam):  # texture as a function of the world point on the plane z = Z
-        depth = torch.full((1, 1, h, w), Z)
-        pts = backproject(depth, torch.linalg.inv(K))
-        return pts
-
-    # Target: world points on the plane seen by the identity camera.
-    def texture(X):
+    def texture(X):  # colour as a function of the world point on the plane z = Z
         return torch.stack([torch.sin(3 * X[:, 0]) * torch.cos(2 * X[:, 1]), torch.sin(5 * X[:, 1]),
                             torch.cos(4 * X[:, 0] + X[:, 1])], 1) * 0.4 + 0.5
 
-    pts_t = render(None)[:, :3].reshape(1, 3, h, w)
+    # Target: world points on the plane seen by the identity camera.
+    pts_t = backproject(torch.full((1, 1, h, w), Z), torch.linalg.inv(K))[:, :3].reshape(1, 3, h, w)
     target = texture(pts_t)
     # Support camera: sees the same plane; for each support pixel find its world point on z = Z.
     Tinv = invert_pose(T)
