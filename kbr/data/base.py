@@ -137,6 +137,36 @@ class VideoDataset(Dataset):
         return s
 
     # --- items -------------------------------------------------------------------------------
+    def read_split(self, split_file: Path, parse_line, expected: str) -> list[tuple[str, str]]:
+        """Items of a split file, checked against the disk once (one listing per folder).
+
+        ``parse_line(parts) -> (seq, stem)`` turns a line's fields into an item; a line it cannot
+        parse, a missing folder, missing frames or an empty file each raise an error naming the file.
+        """
+        items, missing = [], []
+        listing: dict[Path, set[str]] = {}
+        for n, line in enumerate(split_file.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                seq, stem = parse_line(line.split())
+            except (ValueError, IndexError, KeyError):
+                raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'") from None
+            path = self.image_path(seq, stem)
+            if path.parent not in listing:
+                if not path.parent.is_dir():
+                    raise FileNotFoundError(f"{split_file}:{n}: folder '{path.parent}' does not exist")
+                listing[path.parent] = set(os.listdir(path.parent))
+            if path.name not in listing[path.parent]:
+                missing.append(str(path))
+            items.append((seq, stem))
+        if missing:
+            raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent on disk, "
+                                    f"e.g. {missing[:3]}")
+        if not items:
+            raise ValueError(f"split file '{split_file}' is empty: expected lines '{expected}'")
+        return items
+
     def __len__(self) -> int:
         return len(self.items)
 
@@ -221,35 +251,10 @@ class SlowTVDataset(VideoDataset):
             avail = sorted(p.name for p in (self.root / "splits").glob("*")) if (self.root / "splits").is_dir() else []
             raise FileNotFoundError(f"missing split file '{split_file}' (available splits: {avail or 'none'})")
         self.split_file = split_file
-        self.items = self._parse_split(split_file)
-        if not self.items:
-            raise ValueError(f"split file '{split_file}' is empty: expected lines '<seq> <stem>'")
+        self.items = self.read_split(split_file, lambda parts: (parts[0], parts[1]), "<seq> <stem>")
         self._K = {seq: read_intrinsics(self.root / seq / "intrinsics.txt") for seq in {s for s, _ in self.items}}
         cat_file = self.root / "categories.txt"
         self._cats = cat_file.read_text().split("\n") if cat_file.is_file() else []
-
-    def _parse_split(self, split_file: Path) -> list[tuple[str, str]]:
-        items, missing = [], []
-        listing: dict[str, set[str]] = {}
-        for n, line in enumerate(split_file.read_text().splitlines(), 1):
-            if not line.strip():
-                continue
-            parts = line.split()
-            if len(parts) < 2:
-                raise ValueError(f"{split_file}:{n}: expected '<seq> <stem>', got '{line}'")
-            seq, stem = parts[0], parts[1]
-            if seq not in listing:
-                d = self.root / seq
-                if not d.is_dir():
-                    raise FileNotFoundError(f"{split_file}:{n}: sequence folder '{d}' does not exist")
-                listing[seq] = {f[: -len(self.ext)] for f in os.listdir(d) if f.endswith(self.ext)}
-            if stem not in listing[seq]:
-                missing.append(f"{seq}/{stem}{self.ext}")
-            items.append((seq, stem))
-        if missing:
-            raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent under "
-                                    f"'{self.root}', e.g. {missing[:3]}")
-        return items
 
     def image_path(self, seq: str, stem: str) -> Path:
         return self.root / seq / f"{stem}{self.ext}"

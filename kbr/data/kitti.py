@@ -7,7 +7,6 @@ Automotive video: the support offset is always +-1. Intrinsics are the usual fix
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -34,32 +33,14 @@ class KittiRawDataset(VideoDataset):
         if not self.split_file.is_file():
             raise FileNotFoundError(f"missing KITTI split file '{self.split_file}' "
                                     f"(shipped splits: {sorted(p.name for p in SPLITS_DIR.iterdir())})")
-        self.items = self._parse_split()
+        self.items = self.read_split(self.split_file, self._parse_line, "<date>/<drive>_sync <frame> <l|r>")
 
-    def _parse_split(self) -> list[tuple[str, str]]:
-        items, missing, listing = [], [], {}
-        for n, line in enumerate(self.split_file.read_text().splitlines(), 1):
-            if not line.strip():
-                continue
-            parts = line.split()
-            if len(parts) != 3 or parts[2] not in CAMERAS or not parts[1].isdigit():
-                raise ValueError(f"{self.split_file}:{n}: expected '<date>/<drive>_sync <frame> <l|r>', got '{line}'")
-            seq = f"{parts[0]}:{parts[2]}"
-            stem = f"{int(parts[1]):010d}"
-            if seq not in listing:
-                d = self.root / parts[0] / CAMERAS[parts[2]] / "data"
-                if not d.is_dir():
-                    raise FileNotFoundError(f"{self.split_file}:{n}: drive folder '{d}' does not exist")
-                listing[seq] = {f[:-4] for f in os.listdir(d) if f.endswith(".png")}
-            if stem not in listing[seq]:
-                missing.append(str(self.image_path(seq, stem)))
-            items.append((seq, stem))
-        if missing:
-            raise FileNotFoundError(f"split '{self.split_file}' names {len(missing)} frames absent under "
-                                    f"'{self.root}', e.g. {missing[:3]}")
-        if not items:
-            raise ValueError(f"split file '{self.split_file}' is empty")
-        return items
+    @staticmethod
+    def _parse_line(parts: list[str]) -> tuple[str, str]:
+        drive, frame, side = parts          # exactly three fields
+        if side not in CAMERAS:
+            raise ValueError(side)
+        return f"{drive}:{side}", f"{int(frame):010d}"
 
     def image_path(self, seq: str, stem: str) -> Path:
         drive, side = seq.rsplit(":", 1)

@@ -8,7 +8,6 @@ Hand-held video: support offsets 1..5.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -58,32 +57,13 @@ class MannequinDataset(VideoDataset):
         self.split_file = Path(split_file) if split_file else SPLITS_DIR / f"{mode}_files.txt"
         if not self.split_file.is_file():
             raise FileNotFoundError(f"missing Mannequin split file '{self.split_file}'")
-        self.items = self._parse_split()
+        self.items = self.read_split(self.split_file, self._parse_line, "<seq> <stem>")
         self._calib: dict[str, dict] = {}
 
-    def _parse_split(self) -> list[tuple[str, str]]:
-        items, missing, listing = [], [], {}
-        for n, line in enumerate(self.split_file.read_text().splitlines(), 1):
-            if not line.strip():
-                continue
-            parts = line.split()
-            if len(parts) != 2:
-                raise ValueError(f"{self.split_file}:{n}: expected '<seq> <stem>', got '{line}'")
-            seq, stem = parts[0], f"{int(parts[1]):05d}"
-            if seq not in listing:
-                d = self.root / self.mode / seq
-                if not d.is_dir():
-                    raise FileNotFoundError(f"{self.split_file}:{n}: sequence folder '{d}' does not exist")
-                listing[seq] = {f[:-4] for f in os.listdir(d) if f.endswith(".jpg")}
-            if stem not in listing[seq]:
-                missing.append(f"{seq}/{stem}.jpg")
-            items.append((seq, stem))
-        if missing:
-            raise FileNotFoundError(f"split '{self.split_file}' names {len(missing)} frames absent under "
-                                    f"'{self.root / self.mode}', e.g. {missing[:3]}")
-        if not items:
-            raise ValueError(f"split file '{self.split_file}' is empty")
-        return items
+    @staticmethod
+    def _parse_line(parts: list[str]) -> tuple[str, str]:
+        seq, stem = parts                   # exactly two fields
+        return seq, f"{int(stem):05d}"
 
     def image_path(self, seq: str, stem: str) -> Path:
         return self.root / self.mode / seq / f"{stem}.jpg"
