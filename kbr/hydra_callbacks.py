@@ -9,7 +9,8 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from kbr.aggregate import aggregate, read_results, to_csv, to_markdown, to_text, write_atomic
+from kbr.aggregate import aggregate, read_results, to_csv, to_markdown, to_text
+from kbr.io import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +46,8 @@ class AggregateSweep(Callback):
         sample = read_results(next(root.glob(f"*/*/results/{datasets[0]}_{self.ckpt}_{self.align}.yaml")))
         metrics = [m for m in self.metrics if m in sample]
         table = aggregate(root, datasets, metrics, self.ckpt, self.align, self.baseline)
-        write_atomic(root / f"{self.filename}.csv", to_csv(table))
-        md = write_atomic(root / f"{self.filename}.md", to_markdown(table))
+        atomic_write_text(root / f"{self.filename}.csv", to_csv(table))
+        md = atomic_write_text(root / f"{self.filename}.md", to_markdown(table))
         log.info("Sweep summary (%s):\n%s", md, to_text(table))
         if config is not None and "wandb" in str(config.get("logger", {}).get("_target_", "")):
             self.log_wandb(table, config)

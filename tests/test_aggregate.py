@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
-from kbr.aggregate import aggregate, to_csv, to_latex, to_markdown
+from kbr.aggregate import aggregate
 from kbr.cli.aggregate import main as aggregate_main
 
 # shared/ lies beside the checkout (for developers and CI alike).

@@ -1,5 +1,4 @@
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +7,7 @@ import torch
 from kbr.data.base import SlowTVDataset, read_intrinsics
 from kbr.data.sampler import GroupedBatchSampler
 from kbr.data.synthetic.scene import random_scene, random_trajectory
-from kbr.geometry import invert_pose, warp_image
+from kbr.geometry import warp_image
 from kbr.losses import photometric_loss
 
 

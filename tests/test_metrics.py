@@ -113,7 +113,6 @@ def test_metric_directions():
 
 
 def test_kbr_eval_cli(tmp_path, capsys):
-    rng = np.random.default_rng(0)
     v, u = np.mgrid[0:16, 0:24]
     dense = np.stack([5 + 20 * v / 16 + 10 * u / 24 + k for k in range(4)])  # smooth: survives 2x downsampling
     depth = dense.copy()

@@ -5,7 +5,8 @@ import argparse
 import logging
 import sys
 
-from kbr.aggregate import aggregate, to_csv, to_latex, to_markdown, to_text, write_atomic
+from kbr.aggregate import aggregate, to_csv, to_latex, to_markdown, to_text
+from kbr.io import atomic_write_text
 
 DEFAULT_METRICS = ["AbsRel", "F-Score (10)", r"$\delta_{.25}$"]
 
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(table.missing)} missing results files (see warnings above)", file=sys.stderr)
     for path, fn in ((args.csv, to_csv), (args.markdown, to_markdown), (args.latex, to_latex)):
         if path:
-            write_atomic(path, fn(table))
+            atomic_write_text(path, fn(table))
     return 0
 
 

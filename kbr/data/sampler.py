@@ -5,7 +5,6 @@ from collections import defaultdict
 from typing import Hashable, Iterator, Sequence
 
 import numpy as np
-import torch
 from torch.utils.data import Sampler
 
 

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import logging
-import os
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -15,6 +14,7 @@ from kbr.augment import round_to_multiple
 from kbr.eval.align import align_depth
 from kbr.eval.metrics import benchmark_metrics, eigen_metrics
 from kbr.eval.pointcloud import pointcloud_metrics
+from kbr.io import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -136,9 +136,5 @@ def evaluate_network(depth_net: torch.nn.Module, items: Iterable[dict], n_pixels
 
 def write_results(metrics: dict[str, float], path: str | Path) -> Path:
     """Flat YAML with the official key names, written atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(yaml.safe_dump({k: float(v) for k, v in metrics.items()}, sort_keys=False, allow_unicode=True))
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, yaml.safe_dump({k: float(v) for k, v in metrics.items()}, sort_keys=False,
+                                                  allow_unicode=True))

@@ -18,6 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kbr.io import atomic_write_text
+
 log = logging.getLogger(__name__)
 VIDEO_EXTS = (".mp4", ".mkv", ".webm", ".mov", ".avi")
 
@@ -37,12 +39,6 @@ class BuildConfig:
     min_registered: float = 0.5   # fraction of the COLMAP frames a reconstruction must register
     val_fraction: float = 0.1
     val_gap: int = 100
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 # --- 1. videos ---------------------------------------------------------------------------------
@@ -189,7 +185,7 @@ def estimate_intrinsics(seq_dir: Path, stems: list[str], cfg: BuildConfig) -> np
         with tempfile.TemporaryDirectory(prefix=f"colmap_{seq_dir.name}_") as tmp:
             K = colmap_intrinsics(frames, Path(tmp) / "work", cfg.min_registered)
         if K is not None:
-            _atomic_write_text(out, "\n".join(" ".join(f"{v:.6f}" for v in row) for row in K) + "\n")
+            atomic_write_text(out, "\n".join(" ".join(f"{v:.6f}" for v in row) for row in K) + "\n")
             log.info("%s: COLMAP focal %.2f px (attempt %d)", seq_dir.name, K[0, 0], attempt)
             return K
         log.warning("%s: COLMAP attempt %d (frames %s..) failed; trying another start", seq_dir.name, attempt, stems[s])
@@ -211,8 +207,8 @@ def write_splits(out: Path, seqs: list[str], categories: list[str], cfg: BuildCo
         d = out / "splits" / g
         d.mkdir(parents=True, exist_ok=True)
         for mode, lines in modes.items():
-            _atomic_write_text(d / f"{mode}_files.txt", "\n".join(lines) + ("\n" if lines else ""))
-    _atomic_write_text(out / "categories.txt", "\n".join(categories) + "\n")
+            atomic_write_text(d / f"{mode}_files.txt", "\n".join(lines) + ("\n" if lines else ""))
+    atomic_write_text(out / "categories.txt", "\n".join(categories) + "\n")
 
 
 def build(videos: str | Path, out: str | Path, cfg: BuildConfig | None = None,

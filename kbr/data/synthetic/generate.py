@@ -46,12 +46,6 @@ class SyntheticConfig:
     version: int = 4
 
 
-def _write_atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _frame_numbers(n: int, keep: int, every: int) -> np.ndarray:
     """The first n original frame numbers that survive keeping `keep` of every `every`."""
     idx = np.arange(n)

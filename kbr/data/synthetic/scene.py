@@ -90,7 +90,6 @@ class Scene:
         textures: list[Texture] = []
 
         def offer(t, nrm, tex, idx=None):
-            nonlocal t_best
             cur = t_best if idx is None else t_best[idx]
             better = (t > 1e-4) & (t < cur)
             if not better.any():
