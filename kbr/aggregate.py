@@ -40,9 +40,6 @@ class Table:
     baseline: str
     missing: list[str] = field(default_factory=list)
 
-    def order(self) -> list[int]:
-        return list(range(len(self.variants)))
-
     def best(self) -> dict[int, int]:
         """Column index -> row index of the best mean (metrics), plus -1 / -2 for Rank / Δ."""
         out = {}

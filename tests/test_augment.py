@@ -38,9 +38,10 @@ def test_araug_keeps_projection_consistent_and_sides_multiple_of_32(seed):
     # The blob's intensity-weighted centre must be where the updated K projects the point.
     img = out["imgs"][0, 0, 0]
     ys, xs = torch.meshgrid(torch.arange(oh, dtype=torch.float32), torch.arange(ow, dtype=torch.float32), indexing="ij")
-    if img.sum() > 0:  # the crop may cut the point out
-        cu, cv = (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
-        assert abs(cu - u.item()) < 1.0 and abs(cv - v.item()) < 1.0
+    # The point projects 16 px right of the centre: inside even the narrowest centre crop.
+    assert img.sum() > 0
+    cu, cv = (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
+    assert abs(cu - u.item()) < 1.0 and abs(cv - v.item()) < 1.0
 
 
 def test_araug_crop_coverage_and_ratio():

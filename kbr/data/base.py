@@ -88,6 +88,7 @@ class VideoDataset(Dataset):
         self.n_redraws = 0
         self._native: dict[str, tuple[int, int]] = {}
         self._by_group: dict | None = None
+        self._first_stem: dict[str, str] | None = None
 
     # --- hooks -------------------------------------------------------------------------------
     def image_path(self, seq: str, stem: str) -> Path:
@@ -102,8 +103,11 @@ class VideoDataset(Dataset):
     def native_shape(self, seq: str) -> tuple[int, int]:
         """(h, w) of the sequence's stored frames; read from one frame and cached."""
         if seq not in self._native:
-            s = next(s for q, s in self.items if q == seq)
-            self._native[seq] = read_image(self.image_path(seq, s)).shape[:2]
+            if self._first_stem is None:   # one pass over the items, not one per sequence
+                self._first_stem = {}
+                for q, st in self.items:
+                    self._first_stem.setdefault(q, st)
+            self._native[seq] = read_image(self.image_path(seq, self._first_stem[seq])).shape[:2]
         return self._native[seq]
 
     def output_shape(self, seq: str) -> tuple[int, int] | None:

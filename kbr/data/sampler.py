@@ -37,6 +37,7 @@ class GroupedBatchSampler(Sampler[list[int]]):
                                f"(have {sorted(map(str, self.by_source))})")
         self.batch_size, self.shuffle, self.drop_last = batch_size, shuffle, drop_last
         self.seed, self.rank, self.world_size, self.epoch = seed, rank, world_size, 0
+        self._cache: tuple[int, list[list[int]]] | None = None   # (epoch, batches)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -72,8 +73,14 @@ class GroupedBatchSampler(Sampler[list[int]]):
         n = len(batches) // self.world_size * self.world_size if self.world_size > 1 else len(batches)
         return batches[self.rank:n:self.world_size]
 
+    def _epoch_batches(self) -> list[list[int]]:
+        # len() and iter() both need this epoch's batches: shuffle large datasets only once.
+        if self._cache is None or self._cache[0] != self.epoch:
+            self._cache = (self.epoch, self._batches())
+        return self._cache[1]
+
     def __iter__(self) -> Iterator[list[int]]:
-        yield from self._batches()
+        yield from self._epoch_batches()
 
     def __len__(self) -> int:
-        return len(self._batches())
+        return len(self._epoch_batches())
