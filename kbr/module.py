@@ -48,6 +48,11 @@ class KBRModule(L.LightningModule):
         return bool(getattr(self.pose_net, "learn_K", False))
 
     # ------------------------------------------------------------------------------------------
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        # The resolved training config travels with the weights: kbr-eval rebuilds the nets from it.
+        if getattr(self, "kbr_config", None):
+            checkpoint["kbr_config"] = self.kbr_config
+
     def on_fit_start(self) -> None:
         # AR-Aug shapes must follow the run's seed, yet differ across ranks.
         self._aug_rng = random.Random(torch.initial_seed() + self.global_rank)

@@ -43,6 +43,8 @@ def run(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data)
     ar_aug = instantiate(cfg.aug.aspect_ratio)
     model = instantiate(cfg.model, viz_dir=str(out_dir / "viz"), **cfg.loss, _partial_=True)(ar_aug=ar_aug)
+    model.kbr_config = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]),
+                                              resolve=True)
     logger = instantiate(cfg.logger) if cfg.get("logger") else False
     callbacks = [instantiate(c) for c in cfg.get("callbacks", {}).values() if c is not None]
     trainer = instantiate(cfg.trainer, logger=logger, callbacks=callbacks, default_root_dir=str(out_dir))

@@ -16,23 +16,31 @@ def lsqr_scale_shift(pred_disp: np.ndarray, gt_disp: np.ndarray) -> tuple[float,
     return float((a11 * b0 - a01 * b1) / det), float((-a01 * b0 + a00 * b1) / det)
 
 
-def align_depth(pred_depth: np.ndarray, gt_depth: np.ndarray, mode: str | float) -> tuple[np.ndarray, float, float]:
-    """Aligned prediction over the valid pixels (1-D arrays in, same out) with (scale, shift).
+def alignment(pred_depth: np.ndarray, gt_depth: np.ndarray, mode: str | float) -> tuple[float, float]:
+    """(scale, shift) fitted on the valid pixels (1-D arrays).
 
-    ``lsqr`` fits scale and shift to the disparities and converts back; ``median`` multiplies depth
-    by median(gt) / median(pred); a float is a fixed metric scale.
+    ``lsqr``: scale and shift of the disparities (least squares); ``median``: median(gt) /
+    median(pred) in depth; a float is a fixed metric scale.
     """
     if isinstance(mode, str) and mode == "lsqr":
-        s, t = lsqr_scale_shift(1 / pred_depth, 1 / gt_depth)
-        disp = s / pred_depth + t
-        with np.errstate(divide="ignore"):
-            out = np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0.0)
-        return out, s, t
+        return lsqr_scale_shift(1 / pred_depth, 1 / gt_depth)
     if isinstance(mode, str) and mode == "median":
-        s = float(np.median(gt_depth) / np.median(pred_depth))
-        return pred_depth * s, s, 0.0
+        return float(np.median(gt_depth) / np.median(pred_depth)), 0.0
     try:
-        s = float(mode)
+        return float(mode), 0.0
     except (TypeError, ValueError):
         raise ValueError(f"unknown alignment '{mode}': expected 'lsqr', 'median' or a float scale") from None
-    return pred_depth * s, s, 0.0
+
+
+def apply_alignment(pred_depth: np.ndarray, scale: float, shift: float, mode: str | float) -> np.ndarray:
+    """Aligned depth of any array of predicted depths (> 0); 0 where an lsqr disparity is <= 0."""
+    if isinstance(mode, str) and mode == "lsqr":
+        disp = scale / pred_depth + shift
+        return np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0.0)
+    return pred_depth * scale
+
+
+def align_depth(pred_depth: np.ndarray, gt_depth: np.ndarray, mode: str | float) -> tuple[np.ndarray, float, float]:
+    """Aligned prediction over the valid pixels (1-D arrays in, same out) with (scale, shift)."""
+    s, t = alignment(pred_depth, gt_depth, mode)
+    return apply_alignment(pred_depth, s, t, mode), s, t

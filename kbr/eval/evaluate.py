@@ -11,7 +11,8 @@ import torch
 import yaml
 
 from kbr.augment import round_to_multiple
-from kbr.eval.align import align_depth
+from kbr.eval.align import alignment, apply_alignment
+from kbr.eval.edges import ibims_metrics
 from kbr.eval.metrics import benchmark_metrics, eigen_metrics
 from kbr.eval.pointcloud import pointcloud_metrics
 from kbr.io import atomic_write_text
@@ -24,6 +25,8 @@ DENSE_GROUPS = {"pointcloud"}   # need the full-image maps and K, not only the v
 KEY_ORDER = ["Scale", "Shift", "AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.05}$", r"$\delta_{.1}$",
              r"$\delta_{.25}$", r"$\delta_{.25^2}$", r"$\delta_{.25^3}$", "MAE", "InvMAE", "InvRMSE", "LogMAE",
              "LogSI", "Chamfer", "F-Score (5)", "IoU (5)", "F-Score (10)", "IoU (10)", "F-Score (20)", "IoU (20)"]
+KEY_ORDER = KEY_ORDER + [f"{k}-Edges" for k in KEY_ORDER] + [
+    f"{k}-Edges" for k in ("DirAcc", "Dir (-)", "Dir (+)", "EdgeAcc", "EdgeComp")]
 
 
 def crop_mask(shape: tuple[int, int], crop: str | None) -> np.ndarray | None:
@@ -56,15 +59,21 @@ def upsample_disparity(disp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 def evaluate_image(pred_disp: np.ndarray, gt_depth: np.ndarray, align: str | float = "lsqr",
                    min_depth: float = 1e-3, max_depth: float = 100.0,
                    metrics: Iterable[str] = ("eigen", "benchmark"), K: np.ndarray | None = None,
-                   crop: str | None = None) -> dict[str, float] | None:
+                   crop: str | None = None, edge: np.ndarray | None = None) -> dict[str, float] | None:
     """Metrics of one scaleless disparity against ground-truth depth (0 = invalid).
 
     Upsample the disparity bilinearly to the ground-truth size, convert to depth, mask by
     min < gt < max and pred > 0 (and the crop), align, clip to [min, max], compute.
+    With ``ibims`` among the metrics, every group is computed a second time on the ground-truth
+    edge pixels only (alignment included), with the edge metrics, under ``<key>-Edges``.
     Returns None when the image has no valid pixel (the dataset mean skips it).
     """
     if not np.isfinite(pred_disp).all():
         raise ValueError("prediction contains NaN or inf values")
+    metrics = list(metrics)
+    unknown = [m for m in metrics if m not in METRIC_GROUPS and m not in DENSE_GROUPS and m != "ibims"]
+    if unknown:
+        raise KeyError(f"unknown metric group(s) {unknown} (available: {sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS) + ['ibims']})")
     disp = upsample_disparity(pred_disp, gt_depth.shape)
     with np.errstate(divide="ignore"):
         pred = np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0)
@@ -72,30 +81,55 @@ def evaluate_image(pred_disp: np.ndarray, gt_depth: np.ndarray, align: str | flo
     cm = crop_mask(gt_depth.shape, crop)
     if cm is not None:
         valid &= cm
-    if not valid.any():
+    out = _masked_metrics(pred, gt_depth, valid, align, min_depth, max_depth,
+                          [m for m in metrics if m != "ibims"], K)
+    if out is None:
         return None
-    p, g = pred[valid].astype(np.float64), gt_depth[valid].astype(np.float64)
-    p, scale, shift = align_depth(p, g, align)
-    p = np.clip(p, min_depth, max_depth)
+    if "ibims" in metrics:
+        if edge is None:
+            raise ValueError("the ibims metrics need the ground-truth depth edges ('edge' in the targets)")
+        if edge.shape != gt_depth.shape:
+            raise ValueError(f"edge map {edge.shape} and depth {gt_depth.shape} differ in size")
+        edges = valid & edge.astype(bool)
+        on_edges = _masked_metrics(pred, gt_depth, edges, align, min_depth, max_depth, metrics, K, valid)
+        if on_edges is not None:
+            out.update({f"{k}-Edges": v for k, v in on_edges.items()})
+    return out
+
+
+def _masked_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, align, min_depth: float, max_depth: float,
+                    metrics: list[str], K, valid: np.ndarray | None = None) -> dict[str, float] | None:
+    if not mask.any():
+        return None
+    p, g = pred[mask].astype(np.float64), gt[mask].astype(np.float64)
+    scale, shift = alignment(p, g, align)
+    p = np.clip(apply_alignment(p, scale, shift, align), min_depth, max_depth)
     out = {"Scale": scale, "Shift": shift}
     for m in metrics:
-        if m in DENSE_GROUPS:
-            full = np.zeros(gt_depth.shape, np.float64)
-            full[valid] = p
-            out.update(pointcloud_metrics(full, gt_depth, K, valid))
-        elif m in METRIC_GROUPS:
-            out.update(METRIC_GROUPS[m](p, g))
+        if m == "pointcloud":
+            full = np.zeros(gt.shape, np.float64)
+            full[mask] = p
+            out.update(pointcloud_metrics(full, gt, K, mask))
+        elif m == "ibims":
+            full = np.where(pred > 0, apply_alignment(np.where(pred > 0, pred, 1.0), scale, shift, align), 0)
+            full = np.where(full > 0, np.clip(full, min_depth, max_depth), 0)
+            out.update(ibims_metrics(full, gt, mask, valid if valid is not None else mask))
         else:
-            raise KeyError(f"unknown metric group '{m}' (available: {sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS)})")
+            out.update(METRIC_GROUPS[m](p, g))
     return out
 
 
 def mean_metrics(per_image: list[dict[str, float] | None]) -> dict[str, float]:
+    """Mean of each key over the images that have it (edge keys can be absent on an image with
+    no valid edge pixel), in the published key order."""
     valid = [m for m in per_image if m is not None]
     if not valid:
         raise ValueError("no image had a valid ground-truth pixel: nothing to average")
-    keys = [k for k in KEY_ORDER if k in valid[0]] + [k for k in valid[0] if k not in KEY_ORDER]
-    return {k: float(np.mean([m[k] for m in valid])) for k in keys}
+    seen: dict[str, None] = {}
+    for m in valid:
+        seen.update(dict.fromkeys(m))
+    keys = [k for k in KEY_ORDER if k in seen] + [k for k in seen if k not in KEY_ORDER]
+    return {k: float(np.mean([m[k] for m in valid if k in m])) for k in keys}
 
 
 def network_input_shape(h: int, w: int, n_pixels: int) -> tuple[int, int]:

@@ -1,0 +1,12 @@
+# DIODE val indoors (325).
+name: diode_indoors
+dataset:
+  _target_: kbr.eval.datasets.create_eval_dataset
+  name: ${eval.name}
+  root: ${paths.data_dir}/DIODE
+shape: [384, 640]          # network input (h, w)
+min_depth: 0.001
+max_depth: 150
+crop: null
+metrics: [eigen, benchmark]
+targets: ${eval_targets_dir}/${eval.name}.npz

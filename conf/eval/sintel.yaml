@@ -1,0 +1,12 @@
+# MPI Sintel training set (1064) as a test set.
+name: sintel
+dataset:
+  _target_: kbr.eval.datasets.create_eval_dataset
+  name: ${eval.name}
+  root: ${paths.data_dir}/Sintel
+shape: [384, 640]          # network input (h, w)
+min_depth: 0.001
+max_depth: 100
+crop: null
+metrics: [eigen, benchmark, pointcloud]
+targets: ${eval_targets_dir}/${eval.name}.npz

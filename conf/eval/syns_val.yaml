@@ -1,0 +1,12 @@
+# SYNS-Patches val (400): dense LiDAR + depth edges (every metric again on edges, suffix -Edges).
+name: syns_val
+dataset:
+  _target_: kbr.eval.datasets.create_eval_dataset
+  name: ${eval.name}
+  root: ${paths.data_dir}/syns_patches
+shape: [192, 640]          # network input (h, w)
+min_depth: 0.001
+max_depth: 100
+crop: null
+metrics: [eigen, benchmark, pointcloud, ibims]
+targets: ${eval_targets_dir}/${eval.name}.npz

@@ -1,0 +1,52 @@
+"""Evaluation views of the training-data loaders that carry ground truth: the Mannequin
+Challenge test split (COLMAP depth) and the embedded synthetic test sequences."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from kbr.eval.datasets.base import EvalDataset
+
+
+class MannequinEval(EvalDataset):
+    """Mannequin Challenge test (1000 frames): ``<root>/test/<seq>/<frame:05d>.jpg`` with COLMAP
+    depth ``<frame:05d>.npy`` and the per-frame K of ``calibration.txt``."""
+
+    name = "mc"
+
+    def __init__(self, root: str | Path, mode: str = "test", split_file: str | Path | None = None):
+        super().__init__()
+        from kbr.data.mannequin import MannequinDataset
+
+        self.ds = MannequinDataset(root, mode=mode, split_file=split_file, shape=None, randomize_supports=False)
+        self.items = self.ds.items
+
+    def load_image(self, i: int) -> np.ndarray:
+        return self.read_rgb(self.ds.image_path(*self.items[i]))
+
+    def load(self, i: int) -> dict:
+        item = self.ds.load_eval(i)
+        return {"image": item["image"], "depth": np.squeeze(item["depth"]).astype(np.float32), "K": item["K"],
+                "name": f"{item['seq']} {item['stem']}"}
+
+
+class SyntheticEval(EvalDataset):
+    """The embedded procedural dataset's test sequences (rendered on first use)."""
+
+    name = "synthetic"
+
+    def __init__(self, root: str | Path, prepare: dict | None = None):
+        super().__init__()
+        from kbr.data.base import SlowTVDataset
+        from kbr.data.synthetic import ensure_synthetic_dataset
+
+        if prepare is not None:
+            ensure_synthetic_dataset(root, **dict(prepare))
+        self.ds = SlowTVDataset(root, mode="test", shape=None, randomize_supports=False)
+        self.items = self.ds.items
+
+    def load(self, i: int) -> dict:
+        item = self.ds.load_eval(i)
+        return {"image": item["image"], "depth": item["depth"].astype(np.float32), "K": item["K"],
+                "name": f"{item['seq']} {item['stem']}"}
