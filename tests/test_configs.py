@@ -86,3 +86,25 @@ def test_kbr_mix_composes_and_reports_missing_roots(tmp_path, monkeypatch):
     dm = instantiate(cfg.data)
     with pytest.raises(FileNotFoundError, match="slow_tv"):
         dm.setup("fit")
+
+
+EVAL_RANGES = {"kitti_eigen_zhou": (100, [192, 640], None), "kitti_eigen_benchmark": (100, [192, 640], None),
+               "mc": (100, [384, 640], None), "syns_val": (100, [192, 640], None), "syns_test": (100, [192, 640], None),
+               "ddad": (250, [384, 640], None), "sintel": (100, [384, 640], None),
+               "diode_indoors": (150, [384, 640], None), "diode_outdoor": (150, [384, 640], None),
+               "nyud": (100, [384, 640], "nyud"), "tum": (100, [384, 640], None)}
+
+
+@pytest.mark.parametrize("name", sorted(EVAL_RANGES))
+def test_eval_configs(name, tmp_path):
+    from kbr.eval.datasets import DatasetNotFound, instantiate_dataset
+
+    cfg = compose_config([f"eval={name}", f"paths.data_dir={tmp_path}", "ckpt=x.ckpt"], tmp_path, config_name="evaluate")
+    max_depth, shape, crop = EVAL_RANGES[name]
+    assert (cfg.eval.name, cfg.eval.max_depth, list(cfg.eval.shape), cfg.eval.crop) == (name, max_depth, shape, crop)
+    assert cfg.eval.min_depth == 0.001 and cfg.eval.targets == str(tmp_path / "targets" / f"{name}.npz")
+    # Edge metrics only where the results files have them (SYNS-Patches); point clouds where K is exact.
+    assert ("ibims" in cfg.eval.metrics) == name.startswith("syns")
+    assert ("pointcloud" in cfg.eval.metrics) == (name not in ("diode_indoors", "diode_outdoor", "nyud", "tum"))
+    with pytest.raises(DatasetNotFound, match=str(tmp_path)):
+        instantiate_dataset(cfg.eval.dataset)

@@ -138,3 +138,70 @@ def test_kbr_eval_cli(tmp_path, capsys):
     assert eval_main(["--preds", str(tmp_path / "p.npz"), "--targets", str(tmp_path / "noK.npz"),
                       "--metrics", "pointcloud"]) == 2
     assert "'K'" in capsys.readouterr().err
+
+
+def test_depth_edges_and_ibims_hand_computed():
+    from kbr.eval.edges import depth_edges, ibims_metrics
+
+    gt = np.full((40, 60), 20.0)
+    gt[:, 30:] = 5.0                          # one vertical depth boundary
+    assert np.unique(np.nonzero(depth_edges(gt))[1]).tolist() == [29]
+    ramp = 2.0 + 0.5 * np.arange(40.0)[:, None].repeat(60, 1)
+    assert not depth_edges(ramp).any()        # smooth surfaces have no depth edge
+    gt_edges = np.zeros(gt.shape, bool)
+    gt_edges[:, 29] = True
+    pred = np.full(gt.shape, 20.0)
+    pred[:, 32:] = 5.0                        # the boundary predicted 2 px to the right
+    m = ibims_metrics(pred, gt, gt_edges, np.ones(gt.shape, bool))
+    assert m["EdgeAcc"] == pytest.approx(2.0) and m["EdgeComp"] == pytest.approx(2.0)
+    # Columns 30, 31 are near (5 m) but predicted far: over-estimated, 2 of 60 columns.
+    assert m["Dir (+)"] == pytest.approx(100 * 2 / 60) and m["Dir (-)"] == 0
+    assert m["DirAcc"] == pytest.approx(100 * 58 / 60)
+    flat = ibims_metrics(np.full(gt.shape, 7.0), gt, gt_edges, np.ones(gt.shape, bool))
+    assert flat["EdgeAcc"] == 10 and flat["EdgeComp"] == 10       # no predicted edge at all
+
+
+def test_edge_pass_suffixes_every_metric(tmp_path):
+    gt = np.full((48, 64), 20.0)
+    gt[:, 32:] = 5.0
+    gt[:6] = 0                                # no ground truth at the top
+    edge = np.zeros(gt.shape, bool)
+    edge[:, 31:33] = True                     # boundary pixels on both sides, as in SYNS-Patches
+    disp = 1 / np.where(gt > 0, gt, 30.0)
+    K = np.array([[40.0, 0, 32, 0], [0, 40, 24, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    out = evaluate_image(disp, gt, "lsqr", metrics=["eigen", "benchmark", "pointcloud", "ibims"], K=K,
+                         edge=edge)
+    for k in ("AbsRel", "F-Score (10)", "Scale"):
+        assert k in out and f"{k}-Edges" in out
+    assert "EdgeAcc" not in out and out["EdgeAcc-Edges"] <= 1.0 and out["DirAcc-Edges"] == pytest.approx(100)
+    assert out["AbsRel-Edges"] == pytest.approx(0, abs=1e-6) and out["Scale-Edges"] == pytest.approx(1)
+    with pytest.raises(ValueError, match="edge"):
+        evaluate_image(disp, gt, "lsqr", metrics=["eigen", "ibims"])
+
+
+def test_kbr_eval_crops_padded_targets_and_needs_edges(tmp_path):
+    rng = np.random.default_rng(0)
+    # Map 1 is smaller (10x14), zero-padded into the 12x16 array. Its disparity is a horizontal
+    # ramp; the 12x16 prediction is the same ramp sampled so that a bilinear resize to 10x14
+    # reproduces it exactly (pixel centres, no border clamping).
+    small = 1 / (0.05 + 0.02 * np.arange(14.0))[None].repeat(10, 0)
+    xs = np.arange(16.0)
+    pred_small = (0.05 + 0.02 * ((xs + 0.5) * 14 / 16 - 0.5))[None].repeat(12, 0)
+    depth = np.zeros((2, 12, 16))
+    depth[0] = rng.uniform(2, 30, (12, 16))
+    depth[1, :10, :14] = small
+    shapes = np.array([[12, 16], [10, 14]])
+    pred = np.stack([1 / depth[0], pred_small])
+    np.savez(tmp_path / "p.npz", pred=pred)
+    np.savez(tmp_path / "t.npz", depth=depth, K=np.tile(np.eye(4), (2, 1, 1)), shape=shapes)
+    out = tmp_path / "r.yaml"
+    assert eval_main(["--preds", str(tmp_path / "p.npz"), "--targets", str(tmp_path / "t.npz"), "--align", "1",
+                      "--out", str(out), "--workers", "1"]) == 0
+    # Each prediction is resized to its own map's size, so a perfect prediction stays perfect.
+    assert yaml.safe_load(out.read_text())["AbsRel"] == pytest.approx(0, abs=1e-4)
+    np.savez(tmp_path / "t2.npz", depth=depth, K=np.tile(np.eye(4), (2, 1, 1)))     # without 'shape'
+    assert eval_main(["--preds", str(tmp_path / "p.npz"), "--targets", str(tmp_path / "t2.npz"), "--align", "1",
+                      "--out", str(out), "--workers", "1"]) == 0
+    assert yaml.safe_load(out.read_text())["AbsRel"] > 1
+    assert eval_main(["--preds", str(tmp_path / "p.npz"), "--targets", str(tmp_path / "t.npz"),
+                      "--metrics", "eigen,ibims"]) == 2

@@ -161,10 +161,9 @@ def arrays_main(argv: list[str]) -> int:
 def evaluate_checkpoint(cfg) -> dict[str, Path]:
     """The checkpoint mode; returns {align: results file}."""
     import torch
-    from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from kbr.eval.datasets import save_npz
+    from kbr.eval.datasets import instantiate_dataset, save_npz
     from kbr.eval.datasets.base import export_targets
     from kbr.eval.predict import load_depth_net, predict_dataset, run_dir_of
 
@@ -177,8 +176,14 @@ def evaluate_checkpoint(cfg) -> dict[str, Path]:
     run_dir = run_dir_of(ckpt)
     results_dir = Path(cfg.results_dir) if cfg.get("results_dir") else run_dir / "results"
 
-    ds = instantiate(ev.dataset)
+    ds = instantiate_dataset(ev.dataset)
     targets_path = Path(ev.targets)
+    if targets_path.is_file() and not cfg.reexport:
+        cached = load_npz(str(targets_path), [], optional=("source",))
+        if "source" in cached and str(cached["source"]) != ds.source:
+            log.warning("targets %s were exported from %s, not %s: exporting again", targets_path,
+                        cached["source"], ds.source)
+            targets_path.unlink()
     if cfg.reexport or not targets_path.is_file():
         log.info("exporting %d %s targets to %s", len(ds), ev.name, targets_path)
         export_targets(ds, targets_path, progress=cfg.progress)

@@ -2,6 +2,7 @@
 files (``<dataset>_<ckpt>_<align>.yaml``)."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable
 
 from kbr.eval.datasets.base import DatasetNotFound, EvalDataset, export_targets, save_npz
@@ -35,7 +36,22 @@ def create_eval_dataset(name: str, root, **kwargs) -> EvalDataset:
         raise KeyError(f"unknown evaluation dataset '{name}' (available: {sorted(EVAL_DATASETS)})")
     ds = EVAL_DATASETS[name](root, **kwargs)
     ds.name = name
+    ds.source = str(Path(root).resolve())   # saved with the targets: a cache of another copy is not reused
     return ds
 
 
-__all__ = ["EVAL_DATASETS", "DatasetNotFound", "EvalDataset", "create_eval_dataset", "export_targets", "save_npz"]
+def instantiate_dataset(cfg) -> EvalDataset:
+    """``hydra.utils.instantiate`` of an ``eval.dataset`` node, re-raising the loader's own error
+    (the message naming the missing folder) instead of Hydra's wrapper."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(cfg)
+    except InstantiationException as e:
+        if isinstance(e.__cause__, (FileNotFoundError, ValueError, KeyError, ImportError)):
+            raise e.__cause__ from None
+        raise
+
+
+__all__ = ["instantiate_dataset", "EVAL_DATASETS", "DatasetNotFound", "EvalDataset", "create_eval_dataset", "export_targets", "save_npz"]

@@ -73,6 +73,7 @@ class EvalDataset:
     """Base class: subclasses fill ``self.items`` and implement ``load(i)``."""
 
     name = "eval"
+    source = ""      # where the data was read from (set by create_eval_dataset)
 
     def __init__(self) -> None:
         self.items: list = []
@@ -128,7 +129,8 @@ def export_targets(dataset: EvalDataset, path: str | Path, progress: bool = True
         raise ValueError(f"{dataset.name}: no items to export")
     shapes = np.array([d.shape for d in depths], np.int32)
     H, W = shapes.max(0)
-    out = {"depth": _stack_padded(depths, H, W, np.float32), "K": np.stack(Ks), "names": np.array(names)}
+    out = {"depth": _stack_padded(depths, H, W, np.float32), "K": np.stack(Ks), "names": np.array(names),
+           "source": np.array(getattr(dataset, "source", ""))}
     if (shapes != shapes[0]).any():
         out["shape"] = shapes
     if edges:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kbr.eval.datasets.base import EvalDataset
+from kbr.eval.datasets.base import EvalDataset, require_dir
 
 
 class MannequinEval(EvalDataset):
@@ -19,6 +19,9 @@ class MannequinEval(EvalDataset):
         super().__init__()
         from kbr.data.mannequin import MannequinDataset
 
+        require_dir(Path(root) / mode, self.name, f"<root>/{mode}/<seq>/<frame:05d>.jpg with <frame:05d>.npy COLMAP "
+                    "depth and <seq>/calibration.txt", "Build it from the Mannequin Challenge camera files and "
+                    "YouTube videos (google.github.io/mannequinchallenge) with the test depth maps.")
         self.ds = MannequinDataset(root, mode=mode, split_file=split_file, shape=None, randomize_supports=False)
         self.items = self.ds.items
 
@@ -43,6 +46,8 @@ class SyntheticEval(EvalDataset):
 
         if prepare is not None:
             ensure_synthetic_dataset(root, **dict(prepare))
+        require_dir(Path(root), self.name, "the rendered embedded dataset", "Run 'python train.py' once (it renders "
+                    "the dataset) or point eval.dataset.root at a rendered copy.")
         self.ds = SlowTVDataset(root, mode="test", shape=None, randomize_supports=False)
         self.items = self.ds.items
 

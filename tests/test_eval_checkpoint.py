@@ -1,0 +1,77 @@
+"""`kbr-eval ckpt=... eval=...`: a real (tiny) training run evaluated from its checkpoint."""
+import csv
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from conftest import tiny_overrides
+from kbr.cli.aggregate import main as aggregate_main
+from kbr.cli.evaluate import main as eval_main
+from kbr.cli.train import run
+from kbr.config import compose_config
+from kbr.eval.predict import load_depth_net
+
+
+@pytest.fixture(scope="module")
+def trained_run(tiny_synthetic, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("runs") / "exp" / "base" / "042"
+    cfg = compose_config([*tiny_overrides(tiny_synthetic, run_dir), "+trainer.limit_train_batches=2",
+                          "trainer.max_epochs=1", "evaluate=false"], run_dir)
+    run(cfg)
+    return run_dir
+
+
+def test_checkpoint_mode_writes_results_in_the_run_folder(trained_run, tiny_synthetic, tmp_path):
+    ckpt = trained_run / "checkpoints" / "last.ckpt"
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert state["kbr_config"]["model"]["depth_net"]["encoder"] == "test_resnet"
+    args = [f"ckpt={ckpt}", "eval=synthetic", f"eval.dataset.root={tiny_synthetic}",
+            f"eval_targets_dir={tmp_path / 'targets'}", "eval.shape=[64,96]", "align=[lsqr,median]",
+            "workers=1", "progress=false"]
+    assert eval_main(args) == 0
+    res = {a: yaml.safe_load((trained_run / "results" / f"synthetic_last_{a}.yaml").read_text())
+           for a in ("lsqr", "median")}
+    for m in res.values():
+        assert {"AbsRel", "F-Score (10)", r"$\delta_{.25}$", "Chamfer", "Scale", "Shift"} <= set(m)
+        assert 0 < m["AbsRel"] < 200
+    assert res["median"]["Shift"] == 0 and res["lsqr"]["Shift"] != 0
+
+    # The exported predictions are the network's own output on each resized test image.
+    with np.load(trained_run / "predictions" / "synthetic_last.npz") as f:
+        pred = f["pred"]
+    with np.load(tmp_path / "targets" / "synthetic_v4.npz") as f:
+        n_targets = len(f["depth"])
+    assert pred.shape == (n_targets, 64, 96)
+    from kbr.eval.datasets import create_eval_dataset
+
+    ds = create_eval_dataset("synthetic", tiny_synthetic)
+    net = load_depth_net(ckpt)
+    img = cv2.resize(ds.load(1)["image"], (96, 64), interpolation=cv2.INTER_AREA)
+    with torch.no_grad():
+        direct = net(torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255)[0][0, 0].numpy()
+    assert np.allclose(direct, pred[1], atol=1e-5)
+
+    # Results land where kbr-aggregate looks: <root>/<variant>/<seed>/results.
+    out_csv = tmp_path / "table.csv"
+    assert aggregate_main([str(trained_run.parent.parent), "--datasets", "synthetic", "--metrics", "AbsRel",
+                           "--csv", str(out_csv)]) == 0
+    rows = list(csv.DictReader(out_csv.open()))
+    assert rows[0]["variant"] == "base" and float(rows[0]["synthetic/AbsRel"]) == pytest.approx(res["lsqr"]["AbsRel"])
+
+
+def test_checkpoint_mode_bad_input(trained_run, tmp_path, capsys):
+    ckpt = trained_run / "checkpoints" / "last.ckpt"
+    assert eval_main(["eval=synthetic"]) == 2
+    assert "ckpt=PATH is required" in capsys.readouterr().err
+    assert eval_main([f"ckpt={tmp_path / 'nope.ckpt'}", "eval=synthetic"]) == 2
+    assert "nope.ckpt' does not exist" in capsys.readouterr().err
+    assert eval_main([f"ckpt={ckpt}", "eval=syns_vall"]) == 2
+    assert "syns_vall" in capsys.readouterr().err
+    assert eval_main([f"ckpt={ckpt}", "eval=sintel", f"paths.data_dir={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "Sintel") in err and "MPI-Sintel" in err
+    assert eval_main([f"ckpt={ckpt}", "--align", "lsqr"]) == 2
+    assert "mix of Hydra overrides" in capsys.readouterr().err
