@@ -1,5 +1,6 @@
-"""Evaluation speed: point-cloud metrics on one dense 376x1242 image (one core), and kbr-eval on
-100 such images with all cores.
+"""Evaluation speed: point-cloud metrics on one dense 376x1242 image (one core), the full
+SYNS-Patches protocol (every group twice, the second time on edges, + iBims edge metrics) on one
+such image, and kbr-eval on 100 such images with all cores.
 
     python benchmarks/eval_speed.py [--images 100]
 """
@@ -41,6 +42,17 @@ def main() -> None:
     n_pts = int((gt > 0).sum())
     print(f"pointcloud metrics, dense 376x1242 ({n_pts} points), one core: "
           f"median {np.median(times):.3f}s, min {min(times):.3f}s per image")
+
+    from kbr.eval.edges import depth_edges
+
+    edge = depth_edges(gt)          # a dense boundary map like SYNS-Patches'
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        evaluate_image(pred, gt, "lsqr", metrics=("eigen", "benchmark", "pointcloud", "ibims"), K=K, edge=edge)
+        times.append(time.perf_counter() - t)
+    print(f"SYNS protocol (all groups + -Edges pass + ibims, {int(edge.sum())} edge px), one core: "
+          f"median {np.median(times):.3f}s per image")
 
     with tempfile.TemporaryDirectory() as d:
         preds, gts = zip(*(synthetic_pair(rng) for _ in range(args.images)))
