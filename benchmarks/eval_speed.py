@@ -43,9 +43,9 @@ def main() -> None:
     print(f"pointcloud metrics, dense 376x1242 ({n_pts} points), one core: "
           f"median {np.median(times):.3f}s, min {min(times):.3f}s per image")
 
-    from kbr.eval.edges import depth_edges
-
-    edge = depth_edges(gt)          # a dense boundary map like SYNS-Patches'
+    edge = np.zeros(gt.shape, bool)   # ~4 % boundary pixels, about SYNS-Patches' density
+    edge[:, ::30] = True
+    edge[::60, :] = True
     times = []
     for _ in range(3):
         t = time.perf_counter()

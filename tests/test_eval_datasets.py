@@ -121,7 +121,8 @@ def test_mannequin_test_with_colmap_depth(tmp_path):
 
 @pytest.mark.parametrize("name, folder", [("kitti_eigen_zhou", "raw synced layout"), ("syns_val", "syns_patches.zip"),
                                           ("ddad", "DDAD.tar"), ("sintel", "MPI-Sintel"), ("diode_indoors", "val.tar.gz"),
-                                          ("nyud", "nyu_depth_v2_labeled.mat"), ("tum", "cvg.cit.tum.de")])
+                                          ("nyud", "nyu_depth_v2_labeled.mat"), ("tum", "cvg.cit.tum.de"),
+                                          ("mc", "mannequinchallenge")])
 def test_missing_dataset_names_folder_and_source(tmp_path, name, folder):
     with pytest.raises(DatasetNotFound) as e:
         create_eval_dataset(name, tmp_path / "nowhere")
@@ -142,3 +143,15 @@ def test_malformed_files_are_named(tmp_path):
     (tmp_path / "bad_split.txt").write_text("alley_1\n")
     with pytest.raises(ValueError, match="bad_split.txt:1"):
         create_eval_dataset("sintel", tmp_path, split_file=tmp_path / "bad_split.txt")
+
+
+def test_targets_are_memory_mapped_when_stored(tmp_path):
+    from kbr.cli.evaluate import load_npz as cli_load_npz
+
+    depth = np.random.default_rng(0).uniform(1, 9, (3, 4, 5)).astype(np.float32)
+    np.savez(tmp_path / "t.npz", depth=depth, K=np.tile(np.eye(4), (3, 1, 1)))
+    np.savez_compressed(tmp_path / "c.npz", depth=depth)
+    t = cli_load_npz(str(tmp_path / "t.npz"), ["depth", "K"])
+    assert isinstance(t["depth"], np.memmap) and np.array_equal(t["depth"], depth)
+    c = cli_load_npz(str(tmp_path / "c.npz"), ["depth"])
+    assert not isinstance(c["depth"], np.memmap) and np.array_equal(c["depth"], depth)

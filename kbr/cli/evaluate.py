@@ -44,7 +44,12 @@ def parse_align(s: str) -> str | float:
         raise argparse.ArgumentTypeError(f"--align must be lsqr, median or a float scale, got '{s}'") from None
 
 
-def load_npz(path: str, keys: list[str], optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def load_npz(path: str, keys: list[str], optional: tuple[str, ...] = (),
+             mmap: tuple[str, ...] = ("pred", "depth", "edge")) -> dict[str, np.ndarray]:
+    """The named arrays; the big ones memory-mapped when stored uncompressed (workers then read only
+    their own images)."""
+    from kbr.io import npz_memmap
+
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"'{p}' does not exist")
@@ -56,7 +61,9 @@ def load_npz(path: str, keys: list[str], optional: tuple[str, ...] = ()) -> dict
         missing = [k for k in keys if k not in f.files]
         if missing:
             raise KeyError(f"'{p}' has no key(s) {missing} (it has {f.files})")
-        return {k: f[k] for k in list(keys) + [k for k in optional if k in f.files]}
+        wanted = list(keys) + [k for k in optional if k in f.files]
+        out = {k: npz_memmap(p, k) if k in mmap else None for k in wanted}
+        return {k: f[k] if v is None else v for k, v in out.items()}
 
 
 def _worker(args):
@@ -99,17 +106,28 @@ def evaluate_arrays(pred: np.ndarray, depth: np.ndarray, K: np.ndarray | None, a
             return None
         return a[i] if shapes is None else a[i, :shapes[i, 0], :shapes[i, 1]]
 
-    jobs = [(i, pred[i], view(depth, i), None if K is None else K[i], align, min_depth, max_depth, metrics, crop,
-             view(edge, i)) for i in range(len(pred))]
+    jobs = ((i, np.asarray(pred[i]), np.asarray(view(depth, i)), None if K is None else K[i], align, min_depth,
+             max_depth, metrics, crop, None if edge is None else np.asarray(view(edge, i))) for i in range(len(pred)))
     workers = workers or os.cpu_count() or 1
     from tqdm import tqdm
 
-    results = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc="kbr-eval", disable=not progress)
-    if workers > 1 and len(jobs) > 1:
+    results = [None] * len(pred)
+    bar = tqdm(total=len(pred), desc="kbr-eval", disable=not progress)
+    if workers > 1 and len(pred) > 1:
+        # A bounded number of images in flight: Executor.map would pickle every image up front.
+        from concurrent.futures import FIRST_COMPLETED, wait
+
         with ProcessPoolExecutor(workers) as ex:
-            for i, r in ex.map(_worker, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
-                results[i] = r
+            pending, todo = set(), iter(jobs)
+            for job in todo:
+                pending.add(ex.submit(_worker, job))
+                if len(pending) >= 4 * workers:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        i, results[i] = fut.result()
+                        bar.update()
+            for fut in pending:
+                i, results[i] = fut.result()
                 bar.update()
     else:
         for j in jobs:
