@@ -75,3 +75,19 @@ def test_checkpoint_mode_bad_input(trained_run, tmp_path, capsys):
     assert str(tmp_path / "Sintel") in err and "MPI-Sintel" in err
     assert eval_main([f"ckpt={ckpt}", "--align", "lsqr"]) == 2
     assert "mix of Hydra overrides" in capsys.readouterr().err
+
+
+def test_training_evaluates_zero_shot_datasets(tiny_synthetic, tmp_path):
+    """data.eval.datasets: after training, last.ckpt is evaluated on each conf/eval dataset."""
+    data_dir = tmp_path / "data"
+    data_dir.mkdir()
+    (data_dir / "synthetic_v4").symlink_to(tiny_synthetic)       # where conf/eval/synthetic.yaml looks
+    run_dir = tmp_path / "exp" / "base" / "042"
+    cfg = compose_config([*tiny_overrides(tiny_synthetic, run_dir), "+trainer.limit_train_batches=2",
+                          "trainer.max_epochs=1", "+data.test_mode=null", "+data.eval.datasets=[synthetic,nyud]",
+                          f"paths.data_dir={data_dir}"], run_dir)
+    results = run(cfg)
+    assert set(results) == {"synthetic/lsqr", "synthetic/median"}      # nyud is not on disk: skipped
+    on_disk = yaml.safe_load((run_dir / "results" / "synthetic_last_lsqr.yaml").read_text())
+    assert on_disk["AbsRel"] == pytest.approx(results["synthetic/lsqr"]["AbsRel"])
+    assert (data_dir / "targets" / "synthetic_v4.npz").is_file()

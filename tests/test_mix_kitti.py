@@ -176,7 +176,7 @@ def test_reduced_jpeg_decode_matches_full_decode(tmp_path, monkeypatch):
     assert (fast["imgs"] - full["imgs"]).abs().mean() < 0.02
 
 
-def test_kbr_mix_trains_on_all_three_loaders(tiny_synthetic, tmp_path, monkeypatch):
+def test_kbr_mix_trains_on_all_three_loaders(tiny_synthetic, tmp_path, monkeypatch, caplog):
     """data=kbr_mix end to end on tiny fixtures: SlowTV layout (the embedded data), Mannequin, KITTI."""
     from conftest import tiny_overrides
     from kbr.cli.train import run
@@ -195,7 +195,8 @@ def test_kbr_mix_trains_on_all_three_loaders(tiny_synthetic, tmp_path, monkeypat
         f"{d}.mannequin.root={tmp_path / 'mc'}", f"+{d}.mannequin.split_file={mc_split}", f"{d}.mannequin.shape=[64,96]",
         f"{d}.kitti.root={tmp_path / 'kitti'}", f"+{d}.kitti.split_file={kitti_split}", f"{d}.kitti.shape=[32,96]",
         "data=kbr_mix", "data.samples_per_epoch={slow_tv: 4, mannequin: 4, kitti: 4}", "data.batch_size=2",
-        "data.num_workers=0", "data.val_mode=null", "trainer.max_epochs=1", "trainer.limit_val_batches=0"]
+        "data.num_workers=0", "data.val_mode=null", "trainer.max_epochs=1", "trainer.limit_val_batches=0",
+        f"paths.data_dir={tmp_path / 'data'}"]
     over = [o for o in over if not o.startswith("data=")]
     cfg = compose_config(["data=kbr_mix", *over], tmp_path / "run")
     seen = []
@@ -206,7 +207,12 @@ def test_kbr_mix_trains_on_all_three_loaders(tiny_synthetic, tmp_path, monkeypat
         return orig(self, batch)
 
     monkeypatch.setattr(KBRModule, "forward_losses", spy)
-    run(cfg)
+    results = run(cfg)
     assert len(seen) == 6                    # 12 samples per epoch in batches of 2
+    # The zero-shot test sets (kitti_eigen_zhou, mc, syns_val) are not on disk: reported, skipped.
+    assert results == {}
+    for name in ("kitti_eigen_zhou", "mc", "syns_val"):
+        assert f"zero-shot evaluation on {name} skipped" in caplog.text
+    assert str(tmp_path / "data" / "syns_patches") in caplog.text
     ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert ckpt["global_step"] == 6

@@ -39,4 +39,10 @@ augment:
   p_flip: 0.5
   p_jitter: 0.5
 val_mode: val
-test_mode: null          # zero-shot evaluation runs through kbr-eval
+test_mode: null          # no single test split: the final weights are evaluated zero-shot instead
+eval:
+  # After training, last.ckpt is evaluated on these conf/eval datasets (results/<dataset>_last_<align>.yaml),
+  # the ones of the paper's ablation table; a multirun then aggregates them into rank_delta.md.
+  # Datasets not on disk are reported and skipped.
+  datasets: [kitti_eigen_zhou, mc, syns_val]
+  aligns: [lsqr, median]

@@ -176,8 +176,8 @@ def arrays_main(argv: list[str]) -> int:
     return 0
 
 
-def evaluate_checkpoint(cfg) -> dict[str, Path]:
-    """The checkpoint mode; returns {align: results file}."""
+def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
+    """The checkpoint mode; returns {align: mean metrics} (also written to the results files)."""
     import torch
     from omegaconf import OmegaConf
 
@@ -237,7 +237,7 @@ def evaluate_checkpoint(cfg) -> dict[str, Path]:
         d25 = res[r"$\delta_{.25}$"]
         print(f"{ev.name} ({align}): AbsRel {res['AbsRel']:.3f}  δ.25 {d25:.3f}"
               + (f"  F-Score (10) {res['F-Score (10)']:.3f}" if "F-Score (10)" in res else "") + f"  -> {out}")
-        written[str(align)] = out
+        written[str(align)] = res
     return written
 
 

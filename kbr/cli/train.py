@@ -27,7 +27,8 @@ def find_resume_checkpoint(cfg: DictConfig) -> str | None:
 
 
 def run(cfg: DictConfig) -> dict:
-    """Train and evaluate one configuration; returns the test metrics per alignment."""
+    """Train and evaluate one configuration; returns the test metrics per alignment (and per
+    ``<dataset>/<alignment>`` for the zero-shot datasets of ``data.eval.datasets``)."""
     import lightning as L
     import torch
     from hydra.utils import instantiate
@@ -53,8 +54,16 @@ def run(cfg: DictConfig) -> dict:
     trainer.fit(model, datamodule=datamodule, ckpt_path=find_resume_checkpoint(cfg))
 
     results = {}
+    zero_shot = list(datamodule.eval_cfg.get("datasets", []) or [])
+    if datamodule.test_mode is not None and datamodule.name in zero_shot:
+        # Same results file as the built-in test-split evaluation below: that one is kept.
+        log.warning("'%s' is evaluated on its own test split; not again zero-shot", datamodule.name)
+        zero_shot.remove(datamodule.name)
+    if cfg.get("evaluate", True) and trainer.is_global_zero and zero_shot:
+        results.update(evaluate_zero_shot(cfg, out_dir, zero_shot, list(datamodule.eval_cfg.get("aligns", ["lsqr"]))))
     if cfg.get("evaluate", True) and datamodule.test_mode is None:
-        log.info("data '%s' has no test split with ground truth: evaluate with kbr-eval", datamodule.name)
+        if not zero_shot:
+            log.info("data '%s' has no test split with ground truth: evaluate with kbr-eval", datamodule.name)
     elif cfg.get("evaluate", True) and trainer.is_global_zero:
         ev = datamodule.eval_cfg
         device = next(model.depth_net.parameters()).device
@@ -70,6 +79,42 @@ def run(cfg: DictConfig) -> dict:
             logger.log_metrics({f"test/{a}/{k}": v for a, m in results.items() for k, v in m.items()})
     finish_logger(logger)
     return results
+
+
+def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], aligns: list[str]) -> dict:
+    """``kbr-eval ckpt=<out>/checkpoints/last.ckpt eval=<name>`` for each name, in this process.
+
+    The conf/eval files are read directly (not through a second Hydra compose, which would reset
+    the running multirun's Hydra state). A dataset that is missing or fails is logged and skipped:
+    a finished training run is never lost to an evaluation problem.
+    """
+    import torch
+
+    from kbr.cli.evaluate import evaluate_checkpoint
+    from kbr.config import CONFIG_DIR
+
+    ckpt = out_dir / "checkpoints" / "last.ckpt"
+    if not ckpt.is_file():
+        log.error("no %s to evaluate", ckpt)
+        return {}
+    paths = OmegaConf.to_container(cfg.paths, resolve=True)
+    written = {}
+    for name in datasets:
+        f = CONFIG_DIR / "eval" / f"{name}.yaml"
+        if not f.is_file():
+            log.error("unknown evaluation dataset '%s' (no %s); available: %s", name, f,
+                      sorted(p.stem for p in (CONFIG_DIR / "eval").glob("*.yaml")))
+            continue
+        ecfg = OmegaConf.create({"paths": paths, "eval": OmegaConf.load(f), "ckpt": str(ckpt), "align": aligns,
+                                 "device": "cuda" if torch.cuda.is_available() else "cpu", "batch_size": 8,
+                                 "workers": None, "results_dir": None, "reexport": False, "progress": True,
+                                 "eval_targets_dir": f"{paths['data_dir']}/targets"})
+        try:
+            for align, metrics in evaluate_checkpoint(ecfg).items():
+                written[f"{name}/{align}"] = metrics
+        except Exception as e:  # noqa: BLE001 - logged with its message, the run stays valid
+            log.error("zero-shot evaluation on %s skipped: %s", name, e)
+    return written
 
 
 def format_results(results: dict, name: str) -> str:
