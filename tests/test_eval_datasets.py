@@ -107,6 +107,20 @@ def test_ddad_lidar_projected_through_poses(tmp_path):
     assert d[14, 19] == pytest.approx(10.0, abs=1e-5) and d[16, 23] == pytest.approx(5.0, abs=1e-5)
     assert d[15, 21] == pytest.approx(9.0, abs=1e-5)
     assert (d > 0).sum() == 3
+    # Without per-datum poses the calibration extrinsics (same vehicle frame) give the same map.
+    import json
+
+    scene = tmp_path / "ddad_train_val" / "000150" / "scene_5c5616b2.json"
+    doc = json.loads(scene.read_text())
+    lidar_pose = next(x for x in doc["data"] if x["id"]["name"] == "LIDAR")["datum"]["point_cloud"]["pose"]
+    for x in doc["data"]:
+        x["datum"][next(iter(x["datum"]))].pop("pose")
+    scene.write_text(json.dumps(doc))
+    calib = tmp_path / "ddad_train_val" / "000150" / "calibration" / "c0ffee.json"
+    c = json.loads(calib.read_text())
+    c["extrinsics"] = [{"translation": {"x": 0.0}, "rotation": {"qw": 1.0}}, lidar_pose]
+    calib.write_text(json.dumps(c))
+    assert np.array_equal(create_eval_dataset("ddad", tmp_path, max_items=1).load(0)["depth"], d)
 
 
 def test_mannequin_test_with_colmap_depth(tmp_path):

@@ -105,14 +105,33 @@ class DdadEval(EvalDataset):
                               "calibration": _field(s, "calibration_key"), "scene": scene_file.parent.name})
         return items
 
-    def _intrinsics(self, item: dict) -> np.ndarray:
+    def _calibration(self, item: dict) -> tuple[Path, dict, list[str]]:
         f = require_file(item["dir"] / "calibration" / f"{item['calibration']}.json", "DDAD calibration file")
         calib = json.loads(f.read_text())
         names = calib.get("names", [])
-        if self.camera not in names:
-            raise ValueError(f"'{f}': no intrinsics for {self.camera} (names: {names})")
+        for sensor in (self.camera, self.lidar):
+            if sensor not in names:
+                raise ValueError(f"'{f}': no calibration for {sensor} (names: {names})")
+        return f, calib, names
+
+    def _intrinsics(self, item: dict) -> np.ndarray:
+        _, calib, names = self._calibration(item)
         k = calib["intrinsics"][names.index(self.camera)]
         return intrinsics_matrix(float(k["fx"]), float(k["fy"]), float(k["cx"]), float(k["cy"]))
+
+    def _lidar_to_camera(self, item: dict) -> np.ndarray:
+        """From the two datums' sensor-to-world poses; without them, from the calibration's
+        extrinsics (both sensors in the same vehicle frame)."""
+        where = f"{item['scene']}/{item['image']['filename']}"
+        if "pose" in item["image"] and "pose" in item["lidar"]:
+            return np.linalg.inv(pose_matrix(item["image"]["pose"], where)) @ pose_matrix(item["lidar"]["pose"], where)
+        f, calib, names = self._calibration(item)
+        ext = calib.get("extrinsics", [])
+        if len(ext) != len(names):
+            raise ValueError(f"'{f}': datums have no pose and the calibration has {len(ext)} extrinsics for {len(names)} sensors")
+        cam = pose_matrix(ext[names.index(self.camera)], str(f))
+        lidar = pose_matrix(ext[names.index(self.lidar)], str(f))
+        return np.linalg.inv(cam) @ lidar
 
     def load_image(self, i: int) -> np.ndarray:
         item = self.items[i]
@@ -130,7 +149,7 @@ class DdadEval(EvalDataset):
         fmt = [str(c) for c in _field(item["lidar"], "point_format", [])]
         cols = [fmt.index(c) for c in ("X", "Y", "Z")] if all(c in fmt for c in ("X", "Y", "Z")) else [0, 1, 2]
         pts = np.asarray(data, np.float64)[:, cols]
-        where = f"{item['scene']}/{item['image']['filename']}"
-        T_cam_lidar = np.linalg.inv(pose_matrix(item["image"]["pose"], where)) @ pose_matrix(item["lidar"]["pose"], where)
+        T_cam_lidar = self._lidar_to_camera(item)
         pts_cam = pts @ T_cam_lidar[:3, :3].T + T_cam_lidar[:3, 3]
-        return {"image": img, "depth": project_to_depth(pts_cam, K, img.shape[:2]), "K": K, "name": where}
+        return {"image": img, "depth": project_to_depth(pts_cam, K, img.shape[:2]), "K": K,
+                "name": f"{item['scene']}/{item['image']['filename']}"}

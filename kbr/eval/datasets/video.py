@@ -30,8 +30,13 @@ class MannequinEval(EvalDataset):
 
     def load(self, i: int) -> dict:
         item = self.ds.load_eval(i)
-        return {"image": item["image"], "depth": np.squeeze(item["depth"]).astype(np.float32), "K": item["K"],
-                "name": f"{item['seq']} {item['stem']}"}
+        depth = np.squeeze(item["depth"]).astype(np.float32)
+        K = item["K"].copy()
+        (h, w), (ih, iw) = depth.shape, item["image"].shape[:2]
+        if (h, w) != (ih, iw):     # K is the frame's; the point clouds are built on the depth grid
+            K[0] *= w / iw
+            K[1] *= h / ih
+        return {"image": item["image"], "depth": depth, "K": K, "name": f"{item['seq']} {item['stem']}"}
 
 
 class SyntheticEval(EvalDataset):
