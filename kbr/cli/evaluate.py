@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kbr.eval.evaluate import DENSE_GROUPS, METRIC_GROUPS, evaluate_image, mean_metrics, write_results
+from kbr.eval.evaluate import ALL_GROUPS as GROUPS
+from kbr.eval.evaluate import DENSE_GROUPS, evaluate_image, mean_metrics, write_results
 
 log = logging.getLogger("kbr.eval")
-GROUPS = sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS) + ["ibims"]
 
 
 def parse_align(s: str) -> str | float:

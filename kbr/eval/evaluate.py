@@ -21,6 +21,7 @@ log = logging.getLogger(__name__)
 
 METRIC_GROUPS: dict[str, Callable] = {"eigen": eigen_metrics, "benchmark": benchmark_metrics}
 DENSE_GROUPS = {"pointcloud"}   # need the full-image maps and K, not only the valid pixels
+ALL_GROUPS = sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS) + ["ibims"]   # ibims: edge pass, needs GT edges
 # Keys in the order of the published results files.
 KEY_ORDER = ["Scale", "Shift", "AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.05}$", r"$\delta_{.1}$",
              r"$\delta_{.25}$", r"$\delta_{.25^2}$", r"$\delta_{.25^3}$", "MAE", "InvMAE", "InvRMSE", "LogMAE",
@@ -71,9 +72,9 @@ def evaluate_image(pred_disp: np.ndarray, gt_depth: np.ndarray, align: str | flo
     if not np.isfinite(pred_disp).all():
         raise ValueError("prediction contains NaN or inf values")
     metrics = list(metrics)
-    unknown = [m for m in metrics if m not in METRIC_GROUPS and m not in DENSE_GROUPS and m != "ibims"]
+    unknown = [m for m in metrics if m not in ALL_GROUPS]
     if unknown:
-        raise KeyError(f"unknown metric group(s) {unknown} (available: {sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS) + ['ibims']})")
+        raise KeyError(f"unknown metric group(s) {unknown} (available: {ALL_GROUPS})")
     disp = upsample_disparity(pred_disp, gt_depth.shape)
     with np.errstate(divide="ignore"):
         pred = np.where(disp > 0, 1 / np.maximum(disp, 1e-12), 0)

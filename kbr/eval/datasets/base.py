@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Iterator
-
 import numpy as np
 
 from kbr.data.base import FrameError, read_image
@@ -87,10 +85,6 @@ class EvalDataset:
     def load_image(self, i: int) -> np.ndarray:
         """Only the RGB image (predictions need nothing else). Subclasses may make it cheaper."""
         return self.load(i)["image"]
-
-    def __iter__(self) -> Iterator[dict]:
-        for i in range(len(self)):
-            yield self.load(i)
 
     @staticmethod
     def read_rgb(path: Path) -> np.ndarray:
