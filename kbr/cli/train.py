@@ -88,8 +88,6 @@ def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], alig
     the running multirun's Hydra state). A dataset that is missing or fails is logged and skipped:
     a finished training run is never lost to an evaluation problem.
     """
-    import torch
-
     from kbr.cli.evaluate import evaluate_checkpoint
     from kbr.config import CONFIG_DIR
 
@@ -98,6 +96,10 @@ def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], alig
         log.error("no %s to evaluate", ckpt)
         return {}
     paths = OmegaConf.to_container(cfg.paths, resolve=True)
+    # The kbr-eval defaults (device, batch size, targets folder, ...) from their one place.
+    defaults = OmegaConf.load(CONFIG_DIR / "evaluate.yaml")
+    for key in ("defaults", "hydra"):
+        defaults.pop(key)
     written = {}
     for name in datasets:
         f = CONFIG_DIR / "eval" / f"{name}.yaml"
@@ -105,10 +107,8 @@ def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], alig
             log.error("unknown evaluation dataset '%s' (no %s); available: %s", name, f,
                       sorted(p.stem for p in (CONFIG_DIR / "eval").glob("*.yaml")))
             continue
-        ecfg = OmegaConf.create({"paths": paths, "eval": OmegaConf.load(f), "ckpt": str(ckpt), "align": aligns,
-                                 "device": "cuda" if torch.cuda.is_available() else "cpu", "batch_size": 8,
-                                 "workers": None, "results_dir": None, "reexport": False, "progress": True,
-                                 "eval_targets_dir": f"{paths['data_dir']}/targets"})
+        ecfg = OmegaConf.merge(defaults, {"paths": paths, "eval": OmegaConf.load(f), "ckpt": str(ckpt),
+                                          "align": aligns})
         try:
             for align, metrics in evaluate_checkpoint(ecfg).items():
                 written[f"{name}/{align}"] = metrics

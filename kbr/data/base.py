@@ -70,6 +70,18 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     return K
 
 
+def missing_files(paths: list[Path]) -> list[str]:
+    """The paths absent on disk, with one directory listing per folder (fast on 100k-line splits)."""
+    listing: dict[Path, set[str]] = {}
+    missing = []
+    for p in paths:
+        if p.parent not in listing:
+            listing[p.parent] = set(os.listdir(p.parent)) if p.parent.is_dir() else set()
+        if p.name not in listing[p.parent]:
+            missing.append(str(p))
+    return missing
+
+
 class VideoDataset(Dataset):
     """Base class. Subclasses fill ``self.items`` with (seq, stem) and implement the path hooks."""
 
@@ -147,8 +159,7 @@ class VideoDataset(Dataset):
         ``parse_line(parts) -> (seq, stem)`` turns a line's fields into an item; a line it cannot
         parse, a missing folder, missing frames or an empty file each raise an error naming the file.
         """
-        items, missing = [], []
-        listing: dict[Path, set[str]] = {}
+        items, paths, folders = [], [], set()
         for n, line in enumerate(split_file.read_text().splitlines(), 1):
             if not line.strip():
                 continue
@@ -157,13 +168,13 @@ class VideoDataset(Dataset):
             except (ValueError, IndexError, KeyError):
                 raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'") from None
             path = self.image_path(seq, stem)
-            if path.parent not in listing:
+            if path.parent not in folders:
                 if not path.parent.is_dir():
                     raise FileNotFoundError(f"{split_file}:{n}: folder '{path.parent}' does not exist")
-                listing[path.parent] = set(os.listdir(path.parent))
-            if path.name not in listing[path.parent]:
-                missing.append(str(path))
+                folders.add(path.parent)
+            paths.append(path)
             items.append((seq, stem))
+        missing = missing_files(paths)
         if missing:
             raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent on disk, "
                                     f"e.g. {missing[:3]}")

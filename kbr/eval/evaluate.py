@@ -11,6 +11,7 @@ import torch
 import yaml
 
 from kbr.augment import round_to_multiple
+from kbr.data.base import resize_image
 from kbr.eval.align import alignment, apply_alignment
 from kbr.eval.edges import ibims_metrics
 from kbr.eval.metrics import benchmark_metrics, eigen_metrics
@@ -23,10 +24,10 @@ METRIC_GROUPS: dict[str, Callable] = {"eigen": eigen_metrics, "benchmark": bench
 DENSE_GROUPS = {"pointcloud"}   # need the full-image maps and K, not only the valid pixels
 ALL_GROUPS = sorted(METRIC_GROUPS) + sorted(DENSE_GROUPS) + ["ibims"]   # ibims: edge pass, needs GT edges
 # Keys in the order of the published results files.
-KEY_ORDER = ["Scale", "Shift", "AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.05}$", r"$\delta_{.1}$",
+_BASE_KEYS = ["Scale", "Shift", "AbsRel", "SqRel", "RMSE", "LogRMSE", r"$\delta_{.05}$", r"$\delta_{.1}$",
              r"$\delta_{.25}$", r"$\delta_{.25^2}$", r"$\delta_{.25^3}$", "MAE", "InvMAE", "InvRMSE", "LogMAE",
              "LogSI", "Chamfer", "F-Score (5)", "IoU (5)", "F-Score (10)", "IoU (10)", "F-Score (20)", "IoU (20)"]
-KEY_ORDER = KEY_ORDER + [f"{k}-Edges" for k in KEY_ORDER] + [
+KEY_ORDER = _BASE_KEYS + [f"{k}-Edges" for k in _BASE_KEYS] + [
     f"{k}-Edges" for k in ("DirAcc", "Dir (-)", "Dir (+)", "EdgeAcc", "EdgeComp")]
 
 
@@ -112,8 +113,9 @@ def _masked_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, align, m
             full[mask] = p
             out.update(pointcloud_metrics(full, gt, K, mask))
         elif m == "ibims":
-            full = np.where(pred > 0, apply_alignment(np.where(pred > 0, pred, 1.0), scale, shift, align), 0)
-            full = np.where(full > 0, np.clip(full, min_depth, max_depth), 0)
+            full = np.zeros(gt.shape, np.float64)
+            full[pred > 0] = apply_alignment(pred[pred > 0], scale, shift, align)
+            full[full > 0] = np.clip(full[full > 0], min_depth, max_depth)
             out.update(ibims_metrics(full, gt, mask, valid if valid is not None else mask))
         else:
             out.update(METRIC_GROUPS[m](p, g))
@@ -143,8 +145,7 @@ def network_input_shape(h: int, w: int, n_pixels: int) -> tuple[int, int]:
 def predict_disparity(depth_net: torch.nn.Module, image: np.ndarray, n_pixels: int,
                       device: torch.device | str = "cpu") -> np.ndarray:
     """Scaleless disparity (h, w) for an RGB uint8 image at a network size with about n_pixels."""
-    h, w = network_input_shape(*image.shape[:2], n_pixels)
-    x = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if h < image.shape[0] else cv2.INTER_LINEAR)
+    x, _, _ = resize_image(image, network_input_shape(*image.shape[:2], n_pixels))
     x = torch.from_numpy(x).permute(2, 0, 1)[None].float().div(255).to(device)
     return depth_net(x)[0][0, 0].float().cpu().numpy()
 

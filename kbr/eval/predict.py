@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from kbr.data.base import resize_image
 from kbr.eval.datasets.base import EvalDataset
 
 
@@ -57,7 +57,7 @@ def load_depth_net(ckpt: str | Path, device: str | torch.device = "cpu") -> torc
 
 
 class _Images(Dataset):
-    """Decoded, resized network inputs (in the loader's worker processes)."""
+    """Decoded network inputs, resized like the training frames (area when shrinking)."""
 
     def __init__(self, ds: EvalDataset, shape: tuple[int, int]):
         self.ds, self.shape = ds, tuple(shape)
@@ -66,11 +66,7 @@ class _Images(Dataset):
         return len(self.ds)
 
     def __getitem__(self, i: int) -> torch.Tensor:
-        img = self.ds.load_image(i)
-        h, w = self.shape
-        if img.shape[:2] != (h, w):
-            interp = cv2.INTER_AREA if h < img.shape[0] else cv2.INTER_LINEAR
-            img = cv2.resize(img, (w, h), interpolation=interp)
+        img, _, _ = resize_image(self.ds.load_image(i), self.shape)
         return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)
 
 

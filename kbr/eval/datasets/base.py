@@ -54,19 +54,6 @@ def read_split_lines(path: Path, n_fields: int, expected: str) -> list[list[str]
     return rows
 
 
-def check_files_exist(paths: list[Path], dataset: str, what: str = "files") -> None:
-    """One listing per folder (fast on big splits); names a few of the missing files."""
-    listing: dict[Path, set[str]] = {}
-    missing = []
-    for p in paths:
-        if p.parent not in listing:
-            listing[p.parent] = set(os.listdir(p.parent)) if p.parent.is_dir() else set()
-        if p.name not in listing[p.parent]:
-            missing.append(str(p))
-    if missing:
-        raise FileNotFoundError(f"{dataset}: {len(missing)} of {len(paths)} {what} are missing, e.g. {missing[:3]}")
-
-
 class EvalDataset:
     """Base class: subclasses fill ``self.items`` and implement ``load(i)``."""
 

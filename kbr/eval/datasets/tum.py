@@ -11,7 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from kbr.eval.datasets.base import EvalDataset, check_files_exist, intrinsics_matrix, read_split_lines, require_dir
+from kbr.data.base import missing_files
+from kbr.eval.datasets.base import EvalDataset, intrinsics_matrix, read_split_lines, require_dir
 
 SPLIT_FILE = Path(__file__).resolve().parents[2] / "data" / "splits" / "tum" / "test_files.txt"
 HOW = "Download the sequences named in the split (e.g. rgbd_dataset_freiburg2_desk_with_person.tgz) from cvg.cit.tum.de."
@@ -33,7 +34,9 @@ class TumEval(EvalDataset):
                 raise FileNotFoundError(f"tum: sequence folder '{self.root / seq}' does not exist. {HOW}")
             if not any(cam in seq for cam in K_FREIBURG):
                 raise ValueError(f"tum: sequence '{seq}' names no known camera {sorted(K_FREIBURG)}")
-        check_files_exist([self.root / s / r for s, r, _ in self.items], self.name, "rgb frames")
+        missing = missing_files([self.root / s / r for s, r, _ in self.items])
+        if missing:
+            raise FileNotFoundError(f"tum: {len(missing)} of {len(self.items)} rgb frames are missing, e.g. {missing[:3]}")
 
     def load_image(self, i: int) -> np.ndarray:
         seq, rgb, _ = self.items[i]
