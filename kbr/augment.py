@@ -109,6 +109,8 @@ class AspectRatioAug:
         check_convention(self.convention)
         if self.ref_shape is not None:
             self.ref_shape = tuple(int(v) for v in self.ref_shape)
+        # Plain tuples: a config's ListConfig cannot be indexed by numpy integers.
+        self.ratios = tuple((int(rw), int(rh)) for rw, rh in self.ratios)
 
     def sample(self, shape: tuple[int, int], rng: np.random.Generator) -> ARParams | None:
         """The draw for a batch of frames of ``shape``; None when they pass unchanged."""

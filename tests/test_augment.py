@@ -121,3 +121,18 @@ def test_support_offset_sampling():
     assert {sample_support_offset(5, False, rng) for _ in range(50)} == {1}
     with pytest.raises(ValueError):
         sample_support_offset(0, True, rng)
+
+
+def test_ratios_from_a_config_list():
+    """`aug.aspect_ratio.ratios` set in a config arrives as a ListConfig, which numpy integers cannot
+    index: the draw must still work and keep only the configured ratio."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create({"_target_": "kbr.augment.AspectRatioAug", "ref_shape": [96, 160], "p": 1.0,
+                            "ratios": [[1, 1]], "crop_fraction": 1.0})
+    aug = instantiate(cfg)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        ch, cw = aug.sample((96, 160), rng).crop
+        assert abs(cw - ch) <= 1
