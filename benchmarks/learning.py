@@ -13,11 +13,18 @@ and camera-to-world pose (poses.txt), lies on the world's ground plane y = 0 (no
 hills). ``sky_farther_p90`` is the stricter variant against the 90th percentile (the far ground
 near the horizon). Depth order needs no alignment: the scaleless disparity is compared directly.
 
+Is it depth at all? lsqr alignment fits a scale of either sign and a shift, so an inverted map
+(near objects far) still scores a fair lsqr AbsRel, and a disparity with a large offset a poor
+median AbsRel: ``disp_corr`` is the mean Pearson correlation of predicted and true disparity on
+GT-valid pixels (negative when inverted; the panels, normalised to their 95th percentile, can look
+inverted when the sky takes the top of the range).
+
 Also reports the learned focal length against the true one (learned K on).
 
     python benchmarks/learning.py                      # trains with the default config first
     python benchmarks/learning.py --run outputs/runs/<date>/base/042   # evaluate a finished run
     python benchmarks/learning.py --run <run> --json   # the whole result as JSON on stdout
+    python benchmarks/learning.py --run <run> --panel docs/demo_panel.png   # and the README's panel
 
 Overrides after the options (default ``logger=csv``) compose the config as for train.py, e.g.
 ``data.root=data/synthetic_v4 data.prepare.version=4`` for a run trained on an older render.
@@ -91,23 +98,61 @@ def sky_summary(counts: list[dict | None]) -> dict:
             "sky_pixels": n, "sky_images": len(c)}
 
 
+def disparity_correlation(disp: np.ndarray, depth: np.ndarray, min_depth: float, max_depth: float) -> float:
+    """Pearson correlation of predicted and true disparity on GT-valid pixels. lsqr alignment fits
+    the scale's sign too, so an inverted map (near shown far) can still score a fair AbsRel; this
+    number is negative or small for one."""
+    disp = upsample_disparity(disp, depth.shape)
+    valid = (depth > min_depth) & (depth < max_depth)
+    if valid.sum() < 2 or np.std(disp[valid]) == 0:
+        return 0.0
+    return float(np.corrcoef(disp[valid], 1.0 / depth[valid])[0, 1])
+
+
 def evaluate_predictor(predict, items, grounds, min_depth: float, max_depth: float) -> dict:
-    """{align: mean metrics} for AbsRel & co., plus the sky-order numbers under "sky"."""
+    """{align: mean metrics} for AbsRel & co., the sky-order numbers under "sky" and the mean
+    disparity correlation under "disp_corr"."""
     per = {a: [] for a in ALIGNS}
-    counts = []
+    counts, corrs = [], []
     for it, ground in zip(items, grounds):
         disp = predict(it)
         for a in ALIGNS:
             per[a].append(evaluate_image(disp, it["depth"], a, min_depth, max_depth))
         counts.append(sky_counts(disp, it["depth"], ground))
+        corrs.append(disparity_correlation(disp, it["depth"], min_depth, max_depth))
     out = {a: mean_metrics(v) for a, v in per.items()}
     out["sky"] = sky_summary(counts)
+    out["disp_corr"] = float(np.mean(corrs))
     return out
 
 
 def network_predictor(depth_net, n_pixels: int):
     depth_net.eval()
     return lambda it: predict_disparity(depth_net, it["image"], n_pixels)
+
+
+def write_panel(path: Path, predict, items, n: int) -> None:
+    """Rows of image | predicted disparity | true disparity (sky black) for n test frames of the
+    split's most common frame shape, one per sequence first, each disparity normalised to its 95th
+    percentile (as the training panels), shown at twice the size."""
+    from collections import Counter
+
+    import cv2
+
+    from kbr.viz import colourise_disparity, save_png
+
+    shape = Counter(it["image"].shape[:2] for it in items).most_common(1)[0][0]
+    same = [it for it in items if it["image"].shape[:2] == shape]
+    firsts = list({it["seq"]: it for it in reversed(same)}.values())[::-1]
+    chosen = (firsts + [it for it in same if all(it is not f for f in firsts)])[:n]
+    rows = []
+    for it in chosen:
+        disp = upsample_disparity(predict(it), it["depth"].shape)
+        gt = np.where(it["depth"] > 0, 1.0 / np.maximum(it["depth"], 1e-6), 0.0)
+        rows.append(np.concatenate([it["image"], colourise_disparity(disp), colourise_disparity(gt)], 1))
+    panel = np.concatenate(rows, 0)
+    save_png(cv2.resize(panel, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST), path)
+    print(f"panel: {path}", file=sys.stderr)
 
 
 @torch.no_grad()
@@ -133,6 +178,8 @@ def main() -> None:
     ap.add_argument("--run", type=Path, help="finished run folder (has checkpoints/last.ckpt)")
     ap.add_argument("--out", type=Path, default=Path("outputs/benchmarks/learning"))
     ap.add_argument("--json", action="store_true", help="print the whole result as JSON (stdout) instead of the summary")
+    ap.add_argument("--panel", type=Path, help="also write a PNG of test frames: image | predicted | true disparity")
+    ap.add_argument("--panel-frames", type=int, default=4, help="test frames in the panel (default 4)")
     ap.add_argument("overrides", nargs="*", default=["logger=csv"])
     args = ap.parse_args()
     out_dir = (args.run or args.out).resolve()
@@ -156,6 +203,7 @@ def main() -> None:
         res[name] = metrics["lsqr"]             # the lsqr metrics where earlier versions kept them
         res[f"{name}_median"] = metrics["median"]
         res[f"{name}_sky"] = metrics["sky"]
+        res[f"{name}_disp_corr"] = metrics["disp_corr"]
 
     untrained = instantiate(cfg.model)
     record("untrained", evaluate_predictor(network_predictor(untrained.depth_net, n_pix), items, grounds, min_d, max_d))
@@ -176,6 +224,8 @@ def main() -> None:
     trained = instantiate(cfg.model)
     trained.load_state_dict(ckpt["state_dict"])
     record("trained", evaluate_predictor(network_predictor(trained.depth_net, n_pix), items, grounds, min_d, max_d))
+    if args.panel:
+        write_panel(args.panel, network_predictor(trained.depth_net, n_pix), items, args.panel_frames)
     if trained.learn_K:
         res["learned_K"] = learned_focal(trained, datamodule)
     res["data_root"] = str(data_root)
@@ -190,6 +240,7 @@ def main() -> None:
                       **{f"AbsRel_median_{k}": res[f"{k}_median"]["AbsRel"] for k in names},
                       **{f"sky_farther_{k}": res[f"{k}_sky"]["sky_farther"] for k in names},
                       "sky_farther_p90_trained": res["trained_sky"]["sky_farther_p90"],
+                      **{f"disp_corr_{k}": res[f"{k}_disp_corr"] for k in names},
                       "pass_sky(>0.95)": res["trained_sky"]["sky_farther"] > 0.95}
     (out_dir / "learning_benchmark.json").write_text(json.dumps(res, indent=2))
     if args.json:

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -168,3 +169,24 @@ def test_epoch_overhead_end_to_end(tmp_path):
     res = json.loads(out.read_text())
     assert len(res["epochs"]) == 2 and all(e["steps"] == 1 for e in res["epochs"])
     assert positive(res["summary"]["steady_mean"]["overhead_s"]) and positive(res["summary"]["startup_s"])
+
+
+def test_learning_disparity_correlation_and_sky_order():
+    """The learning benchmark's depth-order numbers on hand-made maps: the true disparity correlates
+    perfectly, its inverse (near shown far, which lsqr alignment can still fit) negatively; a sky
+    predicted at the lowest disparity is farther than the median ground pixel, one at the highest is not."""
+    import learning
+
+    depth = np.tile(np.linspace(2.0, 50.0, 6)[:, None], (1, 5)).astype(np.float32)   # rows from 2 to 50
+    depth[0] = 0.0                                                                    # top row: sky (GT 0)
+    valid_disp = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-6), 0.0)
+    assert learning.disparity_correlation(valid_disp, depth, 1e-3, 100) == pytest.approx(1.0)
+    assert learning.disparity_correlation(-valid_disp, depth, 1e-3, 100) == pytest.approx(-1.0)
+    ground = depth > 0
+    far_sky = valid_disp.copy()
+    far_sky[0] = 0.001
+    c = learning.sky_counts(far_sky, depth, ground)
+    assert c == {"sky": 5, "farther": 5, "farther_p90": 5}
+    near_sky = valid_disp.copy()
+    near_sky[0] = 1.0
+    assert learning.sky_counts(near_sky, depth, ground)["farther"] == 0
