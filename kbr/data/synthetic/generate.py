@@ -43,7 +43,7 @@ class SyntheticConfig:
     keep: int = 32                # keep the first `keep` of every `every` frames (SlowTV-style gaps)
     every: int = 40
     val_fraction: float = 0.1
-    version: int = 5              # 5: cloudy sky at infinity (4: plain gradient sky)
+    version: int = 6              # 6: sharper clouds (5: soft clouds, 4: plain gradient sky)
 
 
 def _frame_numbers(n: int, keep: int, every: int) -> np.ndarray:

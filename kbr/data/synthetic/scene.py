@@ -116,8 +116,10 @@ class Sky:
         top = np.array([0.30, 0.50, 0.88]) * rng.uniform(0.85, 1.1, 3)
         horizon = np.array([0.80, 0.86, 0.93]) * rng.uniform(0.93, 1.05, 3)
         sun = SUN if sun is None else np.asarray(sun, float) / np.linalg.norm(sun)
+        # Sharp cloud edges (small softness) and shaded interiors (version 6): at infinity they are
+        # what tells the photometric loss that the sky is far (benchmarks/learning.py sky_farther).
         return Sky(top.clip(0, 1), horizon.clip(0, 1), sun, freqs, rng.uniform(0, 2 * np.pi, n), amps,
-                   rng.uniform(0, 2 * np.pi, n), coverage=rng.uniform(-0.6, 0.3), softness=rng.uniform(0.3, 0.6),
+                   rng.uniform(0, 2 * np.pi, n), coverage=rng.uniform(-0.6, 0.3), softness=rng.uniform(0.08, 0.2),
                    cloud_opacity=rng.uniform(0.75, 0.95))
 
     def shade(self, d: np.ndarray, footprint: np.ndarray) -> np.ndarray:
@@ -142,7 +144,7 @@ class Sky:
         halo = 0.35 * np.exp((cos_sun - 1) / 0.12) + 0.25 * np.exp((cos_sun - 1) / 0.004)
         sky = sky + halo[:, None] * np.array([1.0, 0.95, 0.8])
         lit = 0.5 + 0.5 * np.clip(cos_sun, 0, 1)
-        grey = (0.78 + 0.12 * np.tanh(shading) + 0.15 * lit)[:, None] * np.array([1.0, 0.98, 0.96])
+        grey = (0.74 + 0.22 * np.tanh(shading) + 0.15 * lit)[:, None] * np.array([1.0, 0.98, 0.96])
         return (sky * (1 - cloud[:, None]) + grey * cloud[:, None]).clip(0, 1)
 
 
