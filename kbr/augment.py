@@ -163,6 +163,11 @@ class PhotometricAug:
     def __post_init__(self):
         check_convention(self.convention)
         self._jiggle = None
+        if self.p_jitter > 0:
+            # Imported here, in the process that builds the dataset, not first inside a forked
+            # data-loader worker: W&B's import hooks report a new import to the live run, which
+            # raises wandb's ForkedError in a worker (the default `python train.py` crashed so).
+            import kornia.augmentation  # noqa: F401
 
     def __getstate__(self):
         return {**self.__dict__, "_jiggle": None}   # rebuilt in each worker

@@ -136,3 +136,40 @@ def test_ratios_from_a_config_list():
     for _ in range(20):
         ch, cw = aug.sample((96, 160), rng).crop
         assert abs(cw - ch) <= 1
+
+
+WANDB_WORKER_SCRIPT = r"""
+import sys, numpy as np, torch, wandb
+from torch.utils.data import DataLoader, Dataset
+from kbr.augment import PhotometricAug
+
+class Frames(Dataset):
+    def __init__(self):
+        self.aug = PhotometricAug(p_flip=0.0, p_jitter=1.0)
+    def __len__(self):
+        return 2
+    def __getitem__(self, i):
+        imgs = np.random.default_rng(i).integers(0, 255, (3, 16, 24, 3), dtype=np.uint8)
+        _, jittered, _ = self.aug(imgs, np.eye(4, dtype=np.float32), np.random.default_rng(i))
+        return jittered
+
+run = wandb.init(mode="offline", dir=sys.argv[1], project="kbr-test")
+batches = list(DataLoader(Frames(), batch_size=1, num_workers=1, multiprocessing_context="fork"))
+run.finish()
+assert len(batches) == 2 and batches[0].shape == (1, 3, 3, 16, 24)
+print("ok")
+"""
+
+
+def test_colour_jitter_in_a_forked_worker_under_a_live_wandb_run(tmp_path):
+    """The default `python train.py` logs to W&B while forked workers jitter colours: the jitter's
+    first kornia import must not happen in the worker (W&B's import hook raised ForkedError there)."""
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("wandb")
+    # A fresh interpreter: in this one other tests may have imported kornia already.
+    out = subprocess.run([sys.executable, "-c", WANDB_WORKER_SCRIPT, str(tmp_path)], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "WANDB_SILENT": "true"})
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-3000:]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
 import torch
 from torch.utils.data import Dataset
 
@@ -47,8 +48,6 @@ def resize_image(img: np.ndarray, shape: tuple[int, int] | None) -> tuple[np.nda
     downscale factor, i.e. antialiased); returns the image and the scale factors (sx, sy)."""
     if shape is None or tuple(img.shape[:2]) == tuple(shape):
         return img, 1.0, 1.0
-    from PIL import Image
-
     h, w = shape
     out = np.asarray(Image.fromarray(img).resize((w, h), resample=Image.Resampling.BILINEAR))
     return out, w / img.shape[1], h / img.shape[0]
