@@ -115,7 +115,7 @@ def evaluate_predictor(predict, items, grounds, min_depth: float, max_depth: flo
     per = {a: [] for a in ALIGNS}
     counts, corrs = [], []
     for it, ground in zip(items, grounds):
-        disp = predict(it)
+        disp = upsample_disparity(predict(it), it["depth"].shape)   # once; the helpers then skip it
         for a in ALIGNS:
             per[a].append(evaluate_image(disp, it["depth"], a, min_depth, max_depth))
         counts.append(sky_counts(disp, it["depth"], ground))
@@ -136,15 +136,19 @@ def write_panel(path: Path, predict, items, n: int) -> None:
     split's most common frame shape, one per sequence first, each disparity normalised to its 95th
     percentile (as the training panels), shown at twice the size."""
     from collections import Counter
+    from itertools import chain, zip_longest
 
     import cv2
 
     from kbr.viz import colourise_disparity, save_png
 
     shape = Counter(it["image"].shape[:2] for it in items).most_common(1)[0][0]
-    same = [it for it in items if it["image"].shape[:2] == shape]
-    firsts = list({it["seq"]: it for it in reversed(same)}.values())[::-1]
-    chosen = (firsts + [it for it in same if all(it is not f for f in firsts)])[:n]
+    by_seq: dict[str, list] = {}
+    for it in items:
+        if it["image"].shape[:2] == shape:
+            by_seq.setdefault(it["seq"], []).append(it)
+    # Round robin over the sequences: the first frame of each, then the second of each, ...
+    chosen = [it for it in chain.from_iterable(zip_longest(*by_seq.values())) if it is not None][:n]
     rows = []
     for it in chosen:
         disp = upsample_disparity(predict(it), it["depth"].shape)

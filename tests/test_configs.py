@@ -82,8 +82,8 @@ def test_paper_preset_resolves_to_the_official_recipe():
     assert demo.model.depth_net.encoder == "resnet10t" and demo.data.name == "synthetic" and demo.trainer.accelerator == "cpu"
     # The demo's two scale-specific departures (README "The main job"); an experiment sets the toggles.
     assert demo.recipe == "corrected" and demo.model.convention == "corrected" and demo.method.ar_aug is False
-    assert compose_train(["+experiment=kbr"]).method.ar_aug is True
-    assert compose_train(["+experiment=kbr"]).recipe == "corrected"
+    kbr_demo = compose_train(["+experiment=kbr"])
+    assert kbr_demo.method.ar_aug is True and kbr_demo.recipe == "corrected"
     assert compose_train(["preset=paper"]).method.ar_aug is True
     corr = compose_train(["preset=paper", "recipe=corrected"])
     assert {corr.model.convention, corr.model.pose_net.convention, corr.aug.aspect_ratio.convention,
