@@ -59,10 +59,25 @@ def find_resume_checkpoint(ckpt_dir: str | Path) -> Path | None:
                        "truncated or corrupt); move them away to start from scratch, or pass ckpt_path=...")
 
 
+def on_last_batch_of_epoch(trainer: L.Trainer) -> bool:
+    """True in ``on_train_batch_end`` of an epoch's last batch.
+
+    A checkpoint must not be written there. Lightning (2.6) restores such a checkpoint by closing
+    the epoch, but then never marks the next epoch as started; a checkpoint written later in that
+    next epoch looks like one of a finished epoch, and resuming from it (a second interruption) runs
+    that epoch again from its start: a 3-epoch run resumed twice this way trained 24 steps instead
+    of 18. The epoch-end checkpoint (after validation, on Lightning's well-trodden path) covers the
+    step instead.
+    """
+    progress = trainer.fit_loop.epoch_loop.batch_progress
+    return bool(progress.is_last_batch) or progress.current.ready >= trainer.num_training_batches
+
+
 class LastCheckpoint(L.Callback):
     """Refresh ``<dirpath>/last.ckpt`` at the end of every training epoch and, when
     ``every_n_steps`` is set, every that many optimizer steps (mid-epoch: the loader's position
-    travels with it, see ``kbr.datamodule.ResumableDataLoader``).
+    travels with it, see ``kbr.datamodule.ResumableDataLoader``). A step checkpoint due on an
+    epoch's last batch is written at that epoch's end (``on_last_batch_of_epoch``).
 
     (``ModelCheckpoint`` cannot do both: ``every_n_train_steps`` turns its epoch-end saving off, and
     ``save_last`` only refreshes when a top-k checkpoint is written.)
@@ -80,7 +95,8 @@ class LastCheckpoint(L.Callback):
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         n = self.every_n_steps
-        if n and trainer.global_step > 0 and trainer.global_step % n == 0 and not trainer.fit_loop._should_accumulate():
+        if (n and trainer.global_step > 0 and trainer.global_step % n == 0 and not trainer.fit_loop._should_accumulate()
+                and not on_last_batch_of_epoch(trainer)):
             self._save(trainer)
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
@@ -93,7 +109,9 @@ class CheckpointOnSignal(L.Callback):
     signal to the handler that was installed before (submitit's: requeue the job and exit).
 
     The periodic ``last.ckpt`` already bounds what a kill loses; this makes a warned stop lose
-    nothing. With several ranks the decision is synchronised, so every rank saves together.
+    nothing. With several ranks the decision is synchronised, so every rank saves together. A signal
+    seen on an epoch's last batch is acted on at that epoch's end, after its validation
+    (``on_last_batch_of_epoch`` says why).
     """
 
     def __init__(self, dirpath: str | Path, signal_name: str = "SIGUSR2"):
@@ -125,6 +143,14 @@ class CheckpointOnSignal(L.Callback):
         self._pending = (signum, frame)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        # Every rank reaches an epoch's last batch together, so deferring keeps them in step.
+        if not on_last_batch_of_epoch(trainer):
+            self._save_and_hand_over(trainer)
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        self._save_and_hand_over(trainer)
+
+    def _save_and_hand_over(self, trainer) -> None:
         pending = self._pending is not None
         if trainer.world_size > 1:
             pending = trainer.strategy.reduce_boolean_decision(pending, all=False)

@@ -1,5 +1,6 @@
-"""SIGKILL a real training process, run the same command again: the final weights are bit-identical
-to an uninterrupted run (CPU, deterministic mode, two data-loader workers)."""
+"""Interrupt a real training process (SIGKILL, or the scheduler's SIGUSR2 warning), once or twice, and run
+the same command again: the final weights are bit-identical to an uninterrupted run (CPU, deterministic
+mode, two data-loader workers)."""
 import os
 import signal
 import subprocess
@@ -44,22 +45,44 @@ def uninterrupted(tiny_synthetic, tmp_path_factory):
     return _weights(run_dir)
 
 
-# Step 5: mid-epoch (checkpoint of step 4, loader position and RNG restored); step 6: the epoch's last
-# batch (the resumed run starts the next epoch, the skipped validation must not shift any RNG).
-@pytest.mark.parametrize("kill_at", [3, 5, 6])
-def test_sigkill_then_resume_is_bit_identical(kill_at, tiny_synthetic, tmp_path, uninterrupted):
+def _interrupt(cmd, how: str):
+    """``"k5"``: SIGKILL after step 5; ``"e6"``: SIGKILL at the end of the epoch that ends with step 6;
+    ``"s5"``: SIGUSR2 after step 5 (no handler after kbr's: the process dies of it once the
+    checkpoint is written)."""
+    kind, step = how[0], int(how[1:])
+    if kind == "s":
+        p = subprocess.run(cmd + ["+callbacks.sig._target_=train_hooks.SignalAfterStep", f"+callbacks.sig.step={step}"],
+                           cwd=REPO, env={**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"},
+                           capture_output=True, text=True, timeout=600)
+        assert p.returncode == -signal.SIGUSR2, p.stderr[-3000:]
+        return
+    at = {"k": "batch_end", "e": "epoch_end"}[kind]
+    _train(cmd + ["+callbacks.kill._target_=train_hooks.KillAfterStep", f"+callbacks.kill.step={step}",
+                  f"+callbacks.kill.at={at}"], expect_kill=True)
+
+
+# Each case: the interruptions, then the step of the checkpoint each one leaves. 6 batches per epoch,
+# a step checkpoint every 2 steps. k3/k5: mid-epoch (loader position and RNG restored). k6: the
+# epoch's last batch, whose step checkpoint is written at the epoch end, so a kill before it resumes
+# from step 4. e6: the epoch-end checkpoint (the resumed run starts the next epoch). e6 then k9: a
+# second interruption in the epoch after an epoch-end resume (Lightning once took that checkpoint for
+# a finished epoch and trained the epoch again). s5: the warning signal arrives on step 6, the epoch's
+# last: its checkpoint waits for the epoch end.
+@pytest.mark.parametrize("interruptions,saved", [
+    (["k3"], [2]), (["k5"], [4]), (["k6"], [4]), (["e6"], [6]), (["e6", "k9"], [6, 8]), (["s5", "k11"], [6, 10]),
+], ids=["k3", "k5", "k6", "e6", "e6-k9", "s5-k11"])
+def test_interrupt_then_resume_is_bit_identical(interruptions, saved, tiny_synthetic, tmp_path, uninterrupted):
     cmd = _command(tiny_synthetic, tmp_path)
-    _train(cmd + ["+callbacks.kill._target_=train_hooks.KillAfterStep", f"+callbacks.kill.step={kill_at}"],
-           expect_kill=True)
-    saved, _ = _weights(tmp_path)
-    assert saved == kill_at - kill_at % 2            # the newest step checkpoint
+    for how, expected in zip(interruptions, saved):
+        _interrupt(cmd, how)
+        assert _weights(tmp_path)[0] == expected, how
     p = _train(cmd)
     assert "Resuming from" in p.stderr + p.stdout
     step, weights = _weights(tmp_path)
     ref_step, ref = uninterrupted
     assert step == ref_step == 12
     diff = max((weights[k].float() - ref[k].float()).abs().max().item() for k in ref)
-    assert diff == 0.0, f"max |dw| = {diff} after SIGKILL at step {kill_at}"
+    assert diff == 0.0, f"max |dw| = {diff} after interruptions {interruptions}"
 
 
 def test_truncated_last_checkpoint_falls_back_to_previous(tiny_synthetic, tmp_path):

@@ -9,14 +9,37 @@ import lightning as L
 
 class KillAfterStep(L.Callback):
     """SIGKILL the training process right after a given optimizer step (after that step's checkpoint,
-    when one is due: ``LastCheckpoint`` runs first)."""
+    when one is due: ``LastCheckpoint`` runs first); ``at="epoch_end"``: in ``on_train_epoch_end``
+    of the epoch that ends with that step, after the epoch-end checkpoint."""
+
+    def __init__(self, step: int, at: str = "batch_end"):
+        if at not in ("batch_end", "epoch_end"):
+            raise ValueError(f"at must be 'batch_end' or 'epoch_end', got '{at}'")
+        self.step, self.at = step, at
+
+    def _kill(self, trainer):
+        if trainer.global_step == self.step:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if self.at == "batch_end":
+            self._kill(trainer)
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        if self.at == "epoch_end":
+            self._kill(trainer)
+
+
+class SignalAfterStep(L.Callback):
+    """Send the process SIGUSR2 (the scheduler's warning) right after a given optimizer step; the
+    ``CheckpointOnSignal`` callback, which runs before this one, acts on it after the next step."""
 
     def __init__(self, step: int):
         self.step = step
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
         if trainer.global_step == self.step:
-            os.kill(os.getpid(), signal.SIGKILL)
+            os.kill(os.getpid(), signal.SIGUSR2)
 
 
 class SleepPerStep(L.Callback):
