@@ -216,21 +216,25 @@ def sampling_grid(depth: Tensor, K: Tensor, T: Tensor, convention: str = "offici
     return grid.unflatten(-2, (h, w)), z[..., 0, :].unflatten(-1, (h, w))
 
 
-def warp_supports(supports: Tensor, depth: Tensor, K: Tensor, T: Tensor, convention: str = "official") -> Tensor:
+def warp_supports(supports: Tensor, depth: Tensor, K: Tensor, T: Tensor, convention: str = "official",
+                  return_valid: bool = False) -> Tensor | tuple[Tensor, Tensor]:
     """Every support (N, B, C, H, W) warped with every depth map (S, B, 1, H, W) (e.g. the decoder
     scales, upsampled), K (B, 4, 4), T (N, B, 4, 4) -> (S, N, B, C, H, W). Always fp32.
 
     One ``grid_sample`` per support image with the S grids stacked along the height: the supports are
-    never copied S times. Values equal ``warp_image`` pair by pair.
+    never copied S times. Values equal ``warp_image`` pair by pair; ``return_valid`` also returns its
+    mask, (S, N, B, 1, H, W) bool: the pixel lands inside the support, in front of its camera.
     """
     s, b = depth.shape[:2]
     n, _, c, h, w = supports.shape
     with torch.autocast(device_type=depth.device.type, enabled=False):
-        grid, _ = sampling_grid(depth.float()[:, None], K.float()[None, None], T.float()[None], convention)
+        grid, z = sampling_grid(depth.float()[:, None], K.float()[None, None], T.float()[None], convention)
+        valid = (grid.abs() <= 1).all(-1) & (z > 0) if return_valid else None     # (S, N, B, H, W)
         grid = grid.permute(1, 2, 0, 3, 4, 5).reshape(n * b, s * h, w, 2)   # (N*B, S*H, W, 2)
         out = F.grid_sample(supports.float().flatten(0, 1), grid, mode="bilinear", padding_mode="border",
                             align_corners=False)                               # (N*B, C, S*H, W)
-    return out.view(n, b, c, s, h, w).permute(3, 0, 1, 2, 4, 5)
+    out = out.view(n, b, c, s, h, w).permute(3, 0, 1, 2, 4, 5)
+    return (out, valid.unsqueeze(-3)) if return_valid else out
 
 
 def warp_image(support: Tensor, depth: Tensor, K: Tensor, T: Tensor,

@@ -58,7 +58,7 @@ def stacked_photometric_loss(target: Tensor, images: Tensor | list[Tensor], ssim
 
 def reconstruction_loss(target: Tensor, warped: Tensor | list[Tensor], supports: Tensor | list[Tensor] | None = None,
                         ssim_weight: float = 0.85, use_min: bool = True, automask: bool = True,
-                        identity_loss: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+                        identity_loss: Tensor | None = None, valid: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
     """Minimum reprojection loss over support frames with Monodepth2 automasking.
 
     ``warped`` are the N supports synthesised into the target view, (N, B, C, H, W), optionally with
@@ -67,10 +67,24 @@ def reconstruction_loss(target: Tensor, warped: Tensor | list[Tensor], supports:
     ``identity_loss`` (B, 1, H, W), their min photometric loss, to reuse it). Returns the scalar loss
     (the mean over every leading index and pixel) and per-pixel maps (..., B, 1, H, W): ``photo`` the
     selected loss and ``automask`` 1 where a warped view won.
+
+    ``valid`` (shaped as the warped views' loss, (..., N, B, 1, H, W), bool): where each support's
+    sample landed inside it. Given, an out-of-view sample never competes: the border-clamped colour
+    it reads costs nothing on textureless regions (the sky at the image's top edge) whatever the
+    depth, so it would win the minimum and leave those pixels untrained. A pixel outside every
+    support falls to the identity loss with automasking, and out of the loss without.
     """
     warped = torch.stack(list(warped)) if isinstance(warped, (list, tuple)) else warped
     reproj = stacked_photometric_loss(target, warped, ssim_weight)          # (..., N, B, 1, H, W)
-    reproj = reproj.min(-5)[0] if use_min else reproj.mean(-5)
+    if valid is not None:
+        if use_min:
+            reproj = reproj.masked_fill(~valid, float("inf")).min(-5)[0]
+        else:
+            n_valid = valid.sum(-5)
+            reproj = (reproj * valid).sum(-5) / n_valid.clamp(min=1)
+            reproj = reproj.masked_fill(n_valid == 0, float("inf"))
+    else:
+        reproj = reproj.min(-5)[0] if use_min else reproj.mean(-5)
     out = {}
     if automask:
         if identity_loss is None:
@@ -85,8 +99,9 @@ def reconstruction_loss(target: Tensor, warped: Tensor | list[Tensor], supports:
         out["automask"] = (reproj <= ident).float().detach()   # ties go to the warp (min's first index)
         loss_map = torch.minimum(reproj, ident)
     else:
-        loss_map = reproj
-        out["automask"] = torch.ones_like(reproj)
+        seen = torch.isfinite(reproj)          # all True unless ``valid`` excluded a pixel
+        loss_map = torch.where(seen, reproj, torch.zeros_like(reproj))
+        out["automask"] = seen.to(reproj.dtype)
     out["photo"] = loss_map
     return loss_map.mean(), out
 

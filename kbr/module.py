@@ -42,7 +42,8 @@ def lr_factor(t: int, warmup: int = 4, warmup_start: float = 0.1, step_size: int
 class KBRModule(L.LightningModule):
     def __init__(self, depth_net: nn.Module, pose_net: nn.Module, fwd_pose: bool = False, min_depth: float = 0.1,
                  max_depth: float = 100.0, ssim_weight: float = 0.85, smooth_weight: float = 1e-3,
-                 use_min: bool = True, automask: bool = True, lr: float = 1e-4, weight_decay: float = 1e-3,
+                 use_min: bool = True, automask: bool = True, mask_out_of_view: bool = False,
+                 lr: float = 1e-4, weight_decay: float = 1e-3,
                  scheduler: dict | None = None, log_images_every_n_steps: int = 200,
                  viz_dir: str | None = None, channels_last: bool = False, convention: str = "official"):
         super().__init__()
@@ -131,13 +132,17 @@ class KBRModule(L.LightningModule):
         disp_up = torch.stack([F.interpolate(disps[k], size=(h, w), mode="bilinear", align_corners=False)
                                for k in scales])                                  # (S, B, 1, H, W)
         depth = sigmoid_to_depth(disp_up, hp.min_depth, hp.max_depth)
-        warped = warp_supports(supports, depth, K, T, hp.convention)             # (S, N, B, 3, H, W)
+        valid = None
+        if hp.get("mask_out_of_view", False):
+            warped, valid = warp_supports(supports, depth, K, T, hp.convention, return_valid=True)
+        else:
+            warped = warp_supports(supports, depth, K, T, hp.convention)         # (S, N, B, 3, H, W)
         identity = None
         if hp.automask:  # the unwarped supports do not depend on the scale: compute once
             identity = stacked_photometric_loss(target, supports, hp.ssim_weight)
             identity = identity.min(0)[0] if hp.use_min else identity.mean(0)
         photo, maps = reconstruction_loss(target, warped, None, hp.ssim_weight, hp.use_min, hp.automask,
-                                          identity_loss=identity)
+                                          identity_loss=identity, valid=valid)
         smooth = torch.stack([smoothness_loss(disps[k], target) / 2 ** k for k in scales]).mean()
         total = photo + hp.smooth_weight * smooth
         mask = maps["automask"][0]

@@ -53,6 +53,7 @@ def test_paper_preset_resolves_to_the_official_recipe():
     assert m.depth_net.pretrained and m.pose_net.pretrained and m.pose_net.learn_K and not m.fwd_pose
     assert (m.min_depth, m.max_depth, m.ssim_weight if "ssim_weight" in m else cfg.loss.ssim_weight) == (0.1, 100.0, 0.85)
     assert cfg.loss.smooth_weight == 0.001 and cfg.loss.use_min and cfg.loss.automask
+    assert cfg.loss.mask_out_of_view is False       # the official loss lets border-clamped samples compete
     # Optimiser and schedule: AdamW 1e-4 / 1e-3, x0.1 -> x1 over 4 epochs, x0.1 from epoch 40, per epoch.
     assert (m.lr, m.weight_decay) == (1e-4, 1e-3)
     assert dict(m.scheduler) == {"interval": "epoch", "warmup": 4, "warmup_start": 0.1, "step_size": 40, "gamma": 0.1}
@@ -80,8 +81,9 @@ def test_paper_preset_resolves_to_the_official_recipe():
     # `python train.py` stays the CPU demo; `recipe=corrected` switches every convention at once.
     demo = compose_train([])
     assert demo.model.depth_net.encoder == "resnet10t" and demo.data.name == "synthetic" and demo.trainer.accelerator == "cpu"
-    # The demo's two scale-specific departures (README "The main job"); an experiment sets the toggles.
+    # The demo's three scale-specific departures (README "The main job"); an experiment sets the toggles.
     assert demo.recipe == "corrected" and demo.model.convention == "corrected" and demo.method.ar_aug is False
+    assert demo.loss.mask_out_of_view is True
     kbr_demo = compose_train(["+experiment=kbr"])
     assert kbr_demo.method.ar_aug is True and kbr_demo.recipe == "corrected"
     assert compose_train(["preset=paper"]).method.ar_aug is True

@@ -145,3 +145,32 @@ def test_official_warp_sampling_location_hand_computed():
     near, _ = warp_image(ramp, torch.full((1, 1, h, w), 0.05), K, T, "official")
     expected = (u / 2 * w / (w - 1) - 0.5).clamp(0, w - 1)
     assert torch.allclose(near[0, 0, 0], expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("convention", ["official", "corrected"])
+def test_warp_supports_valid_mask_closed_form_and_equal_to_warp_image(convention):
+    """A sideways translation of tx with a fronto-parallel plane at depth Z shifts every pixel by
+    f * tx / Z: columns that land past the image's right edge are out of view, and the batched warp's
+    mask equals ``warp_image``'s support by support."""
+    from kbr.geometry import warp_supports
+
+    h, w, f, Z = 6, 20, 10.0, 2.0
+    K = make_intrinsics([f], [f], [(w - 1) / 2], [(h - 1) / 2])
+    shifts = torch.tensor([0.0, 3.0, -5.0])                                   # pixels
+    T = torch.eye(4).repeat(3, 1, 1)
+    T[:, 0, 3] = shifts * Z / f
+    supports = torch.rand(3, 1, 2, h, w)
+    depth = torch.full((1, 1, 1, h, w), Z)
+    out, valid = warp_supports(supports, depth, K, T[:, None], convention, return_valid=True)
+    assert out.shape == (1, 3, 1, 2, h, w) and valid.shape == (1, 3, 1, 1, h, w) and valid.dtype == torch.bool
+    u = torch.arange(w, dtype=torch.float32)
+    if convention == "corrected":   # the image spans [-0.5, w - 0.5] in pixel coordinates
+        expected = [(u + s >= -0.5) & (u + s <= w - 0.5) for s in shifts.tolist()]
+        for i, e in enumerate(expected):
+            assert torch.equal(valid[0, i, 0, 0, 0], e), (i, valid[0, i, 0, 0, 0], e)
+    assert valid[0, 0].all()                                                  # no motion: all in view
+    assert valid[0, 1, ..., -3:].sum() == 0 and valid[0, 2, ..., :5].sum() == 0
+    for i in range(3):
+        ref, ref_valid = warp_image(supports[i], depth[0], K, T[i:i + 1], convention)
+        assert torch.allclose(out[0, i, 0], ref[0], atol=1e-6)
+        assert torch.equal(valid[0, i, 0].float(), ref_valid[0])

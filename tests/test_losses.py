@@ -71,3 +71,40 @@ def test_smoothness_edge_aware():
     assert smoothness_loss(torch.ones(1, 1, 8, 8), flat_img) == 0
     # Scale invariance from the mean normalisation.
     assert torch.allclose(smoothness_loss(disp, flat_img), smoothness_loss(3 * disp, flat_img))
+
+
+def test_out_of_view_support_never_wins_the_minimum():
+    """Support 0 reads the target's own colours (what a border-clamped sample reads on a flat sky),
+    support 1 is a valid but imperfect view. Support 0 landing outside its image at the left half:
+    with ``valid`` the minimum there is support 1's loss; where no support is in view the pixel
+    falls to the identity loss (automask 0), or out of the loss without automasking."""
+    torch.manual_seed(0)
+    target = torch.rand(1, 3, 8, 8)
+    clamped, other = target.clone(), (target + 0.2 * torch.rand(1, 3, 8, 8)).clamp(0, 1)
+    valid = torch.ones(2, 1, 1, 8, 8, dtype=torch.bool)
+    valid[0, ..., :4] = False                       # support 0 out of view on the left half
+    valid[1, ..., :2, :] = False                    # support 1 out of view on the top two rows
+    per_support = photometric_loss(torch.stack([clamped, other]), target)        # (2, 1, 1, 8, 8)
+    _, plain = reconstruction_loss(target, [clamped, other], automask=False)
+    assert plain["photo"].max().item() < 1e-6                                    # the clamped view wins
+    _, masked = reconstruction_loss(target, [clamped, other], automask=False, valid=valid)
+    photo, seen = masked["photo"][0, 0], masked["automask"][0, 0]
+    assert torch.allclose(photo[2:, :4], per_support[1, 0, 0, 2:, :4])         # only support 1 is in view
+    assert photo[:, 4:].max().item() < 1e-6                                      # support 0 in view: it wins
+    assert seen[:2, :4].sum().item() == 0 and photo[:2, :4].abs().sum().item() == 0   # in no view
+    assert seen.sum().item() == 64 - 8
+    # With automasking, a pixel in no view takes the identity loss and is masked.
+    supports = [torch.rand(1, 3, 8, 8), torch.rand(1, 3, 8, 8)]
+    ident = photometric_loss(torch.stack(supports), target).min(0)[0][0, 0]
+    _, am = reconstruction_loss(target, [clamped, other], supports, automask=True, valid=valid)
+    assert torch.allclose(am["photo"][0, 0, :2, :4], ident[:2, :4], atol=1e-6)
+    assert am["automask"][0, 0, :2, :4].sum().item() == 0
+    # The mean over supports (use_min=False) averages the views in sight only.
+    _, mean = reconstruction_loss(target, [clamped, other], automask=False, use_min=False, valid=valid)
+    assert torch.allclose(mean["photo"][0, 0, 2:, :4], per_support[1, 0, 0, 2:, :4])
+    assert torch.allclose(mean["photo"][0, 0, 2:, 4:], per_support[:, 0, 0, 2:, 4:].mean(0))
+    # Gradients stay finite through the excluded entries.
+    w = other.clone().requires_grad_(True)
+    loss, _ = reconstruction_loss(target, [clamped, w], automask=False, valid=valid)
+    loss.backward()
+    assert torch.isfinite(w.grad).all() and w.grad[..., 2:, :4].abs().sum() > 0
