@@ -216,6 +216,11 @@ def sampling_grid(depth: Tensor, K: Tensor, T: Tensor, convention: str = "offici
     return grid.unflatten(-2, (h, w)), z[..., 0, :].unflatten(-1, (h, w))
 
 
+def in_view(grid: Tensor, z: Tensor) -> Tensor:
+    """Where a ``sampling_grid`` sample lands inside the support image, in front of its camera."""
+    return (grid.abs() <= 1).all(-1) & (z > 0)
+
+
 def warp_supports(supports: Tensor, depth: Tensor, K: Tensor, T: Tensor, convention: str = "official",
                   return_valid: bool = False) -> Tensor | tuple[Tensor, Tensor]:
     """Every support (N, B, C, H, W) warped with every depth map (S, B, 1, H, W) (e.g. the decoder
@@ -229,7 +234,7 @@ def warp_supports(supports: Tensor, depth: Tensor, K: Tensor, T: Tensor, convent
     n, _, c, h, w = supports.shape
     with torch.autocast(device_type=depth.device.type, enabled=False):
         grid, z = sampling_grid(depth.float()[:, None], K.float()[None, None], T.float()[None], convention)
-        valid = (grid.abs() <= 1).all(-1) & (z > 0) if return_valid else None     # (S, N, B, H, W)
+        valid = in_view(grid, z) if return_valid else None                        # (S, N, B, H, W)
         grid = grid.permute(1, 2, 0, 3, 4, 5).reshape(n * b, s * h, w, 2)   # (N*B, S*H, W, 2)
         out = F.grid_sample(supports.float().flatten(0, 1), grid, mode="bilinear", padding_mode="border",
                             align_corners=False)                               # (N*B, C, S*H, W)
@@ -254,5 +259,5 @@ def warp_image(support: Tensor, depth: Tensor, K: Tensor, T: Tensor,
         depth, K, T, support = depth.float(), K.float(), T.float(), support.float()
         grid, z = sampling_grid(depth, K, T, convention)
         warped = F.grid_sample(support, grid, mode="bilinear", padding_mode="border", align_corners=False)
-        valid = (grid.abs() <= 1).all(-1) & (z > 0)
+        valid = in_view(grid, z)
     return warped, valid.unsqueeze(1).to(warped.dtype)

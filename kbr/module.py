@@ -132,11 +132,8 @@ class KBRModule(L.LightningModule):
         disp_up = torch.stack([F.interpolate(disps[k], size=(h, w), mode="bilinear", align_corners=False)
                                for k in scales])                                  # (S, B, 1, H, W)
         depth = sigmoid_to_depth(disp_up, hp.min_depth, hp.max_depth)
-        valid = None
-        if hp.get("mask_out_of_view", False):
-            warped, valid = warp_supports(supports, depth, K, T, hp.convention, return_valid=True)
-        else:
-            warped = warp_supports(supports, depth, K, T, hp.convention)         # (S, N, B, 3, H, W)
+        warped = warp_supports(supports, depth, K, T, hp.convention, return_valid=hp.mask_out_of_view)
+        warped, valid = warped if hp.mask_out_of_view else (warped, None)       # (S, N, B, 3, H, W)
         identity = None
         if hp.automask:  # the unwarped supports do not depend on the scale: compute once
             identity = stacked_photometric_loss(target, supports, hp.ssim_weight)

@@ -23,13 +23,11 @@ def _command(data: Path, run_dir: Path, extra=()) -> list[str]:
             "checkpoint_every_n_steps=2", *extra]
 
 
-def _train(cmd, expect_kill=False):
+def _train(cmd, expect_kill=False, returncode=None):
     env = {**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
-    if expect_kill:
-        assert p.returncode == -signal.SIGKILL, p.stderr[-3000:]
-    else:
-        assert p.returncode == 0, p.stderr[-3000:]
+    expected = returncode if returncode is not None else -signal.SIGKILL if expect_kill else 0
+    assert p.returncode == expected, p.stderr[-3000:]
     return p
 
 
@@ -51,10 +49,8 @@ def _interrupt(cmd, how: str):
     checkpoint is written)."""
     kind, step = how[0], int(how[1:])
     if kind == "s":
-        p = subprocess.run(cmd + ["+callbacks.sig._target_=train_hooks.SignalAfterStep", f"+callbacks.sig.step={step}"],
-                           cwd=REPO, env={**os.environ, "PYTHONPATH": f"{TESTS}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"},
-                           capture_output=True, text=True, timeout=600)
-        assert p.returncode == -signal.SIGUSR2, p.stderr[-3000:]
+        _train(cmd + ["+callbacks.sig._target_=train_hooks.SignalAfterStep", f"+callbacks.sig.step={step}"],
+               returncode=-signal.SIGUSR2)
         return
     at = {"k": "batch_end", "e": "epoch_end"}[kind]
     _train(cmd + ["+callbacks.kill._target_=train_hooks.KillAfterStep", f"+callbacks.kill.step={step}",
