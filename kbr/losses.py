@@ -8,19 +8,57 @@ import torch.nn.functional as F
 __all__ = ["ssim", "photometric_loss", "stacked_photometric_loss", "reconstruction_loss", "smoothness_loss"]
 
 
-def box_filter3(x: Tensor) -> Tensor:
-    """3x3 mean of a padded (B, C, H+2, W+2) tensor -> (B, C, H, W). Separable sums of shifted
-    views: the same numbers as ``avg_pool2d(x, 3, 1)`` at well under half its CPU cost."""
-    y = x[..., :-2] + x[..., 1:-1] + x[..., 2:]
-    return (y[..., :-2, :] + y[..., 1:-1, :] + y[..., 2:, :]) / 9
+def _sum3x3(x: Tensor) -> Tensor:
+    """Sums over every 3x3 window of (..., H+2, W+2) -> (..., H, W), as separable sums of shifted
+    views (well under half the CPU cost of ``avg_pool2d``)."""
+    y = x[..., :-2] + x[..., 1:-1]
+    y += x[..., 2:]
+    z = y[..., :-2, :] + y[..., 1:-1, :]
+    z += y[..., 2:, :]
+    return z
+
+
+class ReflectBoxMean3(torch.autograd.Function):
+    """3x3 mean with reflection padding, (B, C, H, W) -> (B, C, H, W): the numbers of
+    ``avg_pool2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), 3, 1)``.
+
+    A hand-written backward because autograd's is most of SSIM's cost: each shifted view's
+    gradient is a zero-filled full-size copy, and the reflection pad's backward another pass. The
+    adjoint is the same window sum over the zero-padded gradient, with the padded border folded
+    back onto the rows and columns it mirrors (the second and the second-to-last).
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        return _sum3x3(F.pad(x, (1, 1, 1, 1), mode="reflect")).div_(9)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        gp = _sum3x3(F.pad(grad / 9, (2, 2, 2, 2)))        # gradient of the padded input
+        gi = gp[..., 1:-1, 1:-1].clone()
+        gi[..., 1, :] += gp[..., 0, 1:-1]
+        gi[..., -2, :] += gp[..., -1, 1:-1]
+        gi[..., :, 1] += gp[..., 1:-1, 0]
+        gi[..., :, -2] += gp[..., 1:-1, -1]
+        gi[..., 1, 1] += gp[..., 0, 0]
+        gi[..., 1, -2] += gp[..., 0, -1]
+        gi[..., -2, 1] += gp[..., -1, 0]
+        gi[..., -2, -2] += gp[..., -1, -1]
+        return gi
+
+
+def reflect_box_mean3(x: Tensor) -> Tensor:
+    """3x3 reflection-padded mean of (B, C, H, W), H and W at least 2."""
+    if x.shape[-1] < 2 or x.shape[-2] < 2:
+        raise ValueError(f"reflect_box_mean3 needs H, W >= 2 (reflection padding), got shape {tuple(x.shape)}")
+    return ReflectBoxMean3.apply(x)
 
 
 def pooled(*maps: Tensor) -> list[Tensor]:
     """3x3 reflection-padded means of same-shaped maps (..., C, H, W), in one pass over all of them."""
     x = torch.cat(maps, -3)
     lead, (c, h, w) = x.shape[:-3], x.shape[-3:]
-    x = F.pad(x.reshape(-1, c, h, w), (1, 1, 1, 1), mode="reflect")
-    return list(box_filter3(x).reshape(*lead, c, h, w).chunk(len(maps), dim=-3))
+    return list(reflect_box_mean3(x.reshape(-1, c, h, w)).reshape(*lead, c, h, w).chunk(len(maps), dim=-3))
 
 
 def ssim(x: Tensor, y: Tensor, c1: float = 0.01 ** 2, c2: float = 0.03 ** 2) -> Tensor:

@@ -211,7 +211,12 @@ class KBRModule(L.LightningModule):
 
     def configure_optimizers(self):
         hp = self.hparams
-        opt = torch.optim.AdamW(parameter_groups(self, hp.weight_decay), lr=hp.lr)
+        groups = parameter_groups(self, hp.weight_decay)
+        # The fused kernel: one pass over all parameters, about a third of the time of the default
+        # (foreach) step on CPU (P1: 23 against 70 ms), equal to ~1e-8 after several steps.
+        fused = all(p.device.type in ("cpu", "cuda") and p.dtype.is_floating_point
+                    for g in groups for p in g["params"])
+        opt = torch.optim.AdamW(groups, lr=hp.lr, fused=fused or None)
         sch = dict(hp.scheduler or {})
         interval = sch.pop("interval", "epoch")
         if interval not in ("epoch", "step"):

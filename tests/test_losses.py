@@ -1,7 +1,10 @@
 import numpy as np
 import torch
 
-from kbr.losses import photometric_loss, reconstruction_loss, smoothness_loss, ssim
+import pytest
+import torch.nn.functional as F
+
+from kbr.losses import photometric_loss, reconstruction_loss, reflect_box_mean3, smoothness_loss, ssim
 
 
 def test_ssim_identical_is_one_and_constant_shift_hand_computed():
@@ -23,6 +26,30 @@ def test_ssim_matches_numpy_reference_at_a_pixel():
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     ref = (2 * mx * my + c1) * (2 * cxy + c2) / ((mx ** 2 + my ** 2 + c1) * (vx + vy + c2))
     assert abs(s - ref) < 1e-5
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 7, 6), (1, 9, 2, 2), (3, 1, 2, 5), (1, 2, 11, 3)])
+def test_reflect_box_mean3_values_and_gradient_equal_autograd_reference(shape):
+    torch.manual_seed(0)
+    x = torch.rand(shape, dtype=torch.float64, requires_grad=True)
+    g = torch.rand(shape, dtype=torch.float64)
+    ref = F.avg_pool2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), 3, 1)
+    (ref_grad,) = torch.autograd.grad(ref, x, g)
+    out = reflect_box_mean3(x)
+    (grad,) = torch.autograd.grad(out, x, g)
+    assert torch.allclose(out, ref, atol=1e-12) and torch.allclose(grad, ref_grad, atol=1e-12)
+    assert torch.autograd.gradcheck(reflect_box_mean3, (x,))
+    # A hand case: reflection mirrors row/column 1 into the border, so a 1 at (1, 1) counts four
+    # times in the corner's window, twice at (0, 1), once at (2, 2) and not at all at (3, 3).
+    e = torch.zeros(1, 1, 4, 4)
+    e[0, 0, 1, 1] = 1
+    o = reflect_box_mean3(e)[0, 0] * 9
+    assert [round(o[i, j].item(), 5) for i, j in [(0, 0), (0, 1), (2, 2), (3, 3)]] == [4, 2, 1, 0]
+
+
+def test_reflect_box_mean3_rejects_a_side_below_two():
+    with pytest.raises(ValueError, match="H, W >= 2"):
+        reflect_box_mean3(torch.rand(1, 1, 1, 5))
 
 
 def test_photometric_loss_hand_computed():
