@@ -44,7 +44,7 @@ def test_checkpoint_mode_writes_results_in_the_run_folder(trained_run, tiny_synt
     with np.load(trained_run / "predictions" / "synthetic_last.npz") as f:
         pred, kind, protocol = f["pred"], str(f["disparity"]), str(f["protocol"])
     assert kind == "scaled" and protocol == "official" and 0.01 <= pred.min() and pred.max() <= 10
-    with np.load(tmp_path / "targets" / "synthetic_v6.npz") as f:
+    with np.load(tmp_path / "targets" / "synthetic_v7.npz") as f:
         n_targets = len(f["depth"])
     assert pred.shape == (n_targets, 64, 96)
     from kbr.eval.datasets import create_eval_dataset
@@ -83,7 +83,7 @@ def test_training_evaluates_zero_shot_datasets(tiny_synthetic, tmp_path):
     """data.eval.datasets: after training, last.ckpt is evaluated on each conf/eval dataset."""
     data_dir = tmp_path / "data"
     data_dir.mkdir()
-    (data_dir / "synthetic_v6").symlink_to(tiny_synthetic)       # where conf/eval/synthetic.yaml looks
+    (data_dir / "synthetic_v7").symlink_to(tiny_synthetic)       # where conf/eval/synthetic.yaml looks
     run_dir = tmp_path / "exp" / "base" / "042"
     cfg = compose_config([*tiny_overrides(tiny_synthetic, run_dir), "+trainer.limit_train_batches=2",
                           "trainer.max_epochs=1", "+data.test_mode=null", "+data.eval.datasets=[synthetic,nyud]",
@@ -92,7 +92,7 @@ def test_training_evaluates_zero_shot_datasets(tiny_synthetic, tmp_path):
     assert set(results) == {"synthetic/lsqr", "synthetic/median"}      # nyud is not on disk: skipped
     on_disk = yaml.safe_load((run_dir / "results" / "synthetic_last_lsqr.yaml").read_text())
     assert on_disk["AbsRel"] == pytest.approx(results["synthetic/lsqr"]["AbsRel"])
-    assert (data_dir / "targets" / "synthetic_v6.npz").is_file()
+    assert (data_dir / "targets" / "synthetic_v7.npz").is_file()
 
 
 def _ckpt_args(ckpt, tiny_synthetic, targets_dir, *extra):
@@ -111,9 +111,9 @@ def test_corrected_protocol_never_touches_the_published_layout(trained_run, tiny
     assert official.read_text() == before and corrected.is_file()
     with np.load(trained_run / "predictions_corrected" / "synthetic_last.npz") as f:
         assert str(f["protocol"]) == "corrected"
-    with np.load(tmp_path / "targets_corrected" / "synthetic_v6.npz") as f:
+    with np.load(tmp_path / "targets_corrected" / "synthetic_v7.npz") as f:
         assert str(f["protocol"]) == "corrected"
-    with np.load(targets / "synthetic_v6.npz") as f:
+    with np.load(targets / "synthetic_v7.npz") as f:
         assert str(f["protocol"]) == "official"
     # kbr-aggregate reads the published layout only: the official numbers.
     out_csv = tmp_path / "t.csv"

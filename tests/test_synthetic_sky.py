@@ -84,3 +84,34 @@ def test_sky_warps_as_infinitely_far_with_the_true_pose():
     # The sky moves under rotation as far points do: not warping at all is wrong too (a plain
     # gradient sky gives about 0.003 here, so the automask hides it from the loss).
     assert ident > 4 * far and ident > 0.05, (ident, far)
+
+
+@pytest.mark.parametrize("kind", ["natural", "driving"])
+def test_camera_sway_rotates_between_frames_and_keeps_the_path(kind):
+    """Version 7's sway: the same positions (its own random stream), and consecutive frames turn by
+    about a degree at the steepest, enough to move the sky at infinity by pixels: driving without
+    sway turns by a tenth or two of a degree, under half a pixel at the demo size: the sky stays still and is
+    automasked whatever its depth."""
+    from kbr.data.synthetic.scene import random_trajectory
+
+    def turn_deg(P):   # rotation angle between consecutive camera orientations
+        R = np.einsum("nji,njk->nik", P[:-1, :3, :3], P[1:, :3, :3])
+        return np.rad2deg(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+    plain = random_trajectory(np.random.default_rng(5), kind, 200)
+    sway = random_trajectory(np.random.default_rng(5), kind, 200, np.random.default_rng([5, 7]))
+    assert np.array_equal(plain[:, :3, 3], sway[:, :3, 3])
+    base, swayed = turn_deg(plain), turn_deg(sway)
+    assert 0.5 < np.percentile(swayed, 90) < 2.0, np.percentile(swayed, 90)
+    assert np.median(swayed) > 1.5 * np.median(base)
+    if kind == "driving":
+        assert np.percentile(base, 90) < 0.25
+    # And the sky moves: consecutive frames of an open-sky world differ on the sky (no parallax at
+    # infinity, so only the rotation can do it), by well more than the rendering noise of zero.
+    scene = random_scene(np.random.default_rng(3), kind, 10)
+    open_sky = Scene(ground=scene.ground, sky=scene.sky)
+    i = int(np.argmax(swayed))
+    a, da = open_sky.render(_K(), sway[i], H, W)
+    b, db = open_sky.render(_K(), sway[i + 1], H, W)
+    both = (da == 0) & (db == 0)
+    assert both.mean() > 0.1 and np.abs(a[both] - b[both]).mean() > 5e-3

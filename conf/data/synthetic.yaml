@@ -14,7 +14,7 @@ prepare:
   every: 40
   driving_fraction: 0.35
   val_fraction: 0.1
-  version: 6        # 6: sharper, shaded clouds at infinity (5: soft clouds, 4: plain sky); bump whenever the renders change
+  version: 7        # 7: camera sway (6: sharper, shaded clouds at infinity, 5: soft clouds, 4: plain sky); bump whenever the renders change
 dataset:
   _target_: kbr.data.base.SlowTVDataset
   _partial_: true
@@ -25,7 +25,7 @@ dataset:
   max_offset: {natural: 5, driving: 1}   # hand-held video: wide gaps; automotive: +-1
   convention: ${recipe}
   name: synthetic
-root: ${paths.data_dir}/synthetic_v6
+root: ${paths.data_dir}/synthetic_v7
 ref_shape: [96, 160]    # AR-Aug target pixel count
 batch_size: 8
 num_workers: 1

@@ -3,10 +3,10 @@ name: synthetic
 dataset:
   _target_: kbr.eval.datasets.create_eval_dataset
   name: ${eval.name}
-  root: ${paths.data_dir}/synthetic_v6
+  root: ${paths.data_dir}/synthetic_v7
 shape: [96, 160]          # network input (h, w)
 min_depth: 0.001
 max_depth: 100
 crop: null
 metrics: [eigen, benchmark, pointcloud]
-targets: ${eval_targets_dir}/synthetic_v6.npz
+targets: ${eval_targets_dir}/synthetic_v7.npz

@@ -43,7 +43,7 @@ class SyntheticConfig:
     keep: int = 32                # keep the first `keep` of every `every` frames (SlowTV-style gaps)
     every: int = 40
     val_fraction: float = 0.1
-    version: int = 6              # 6: sharper clouds (5: soft clouds, 4: plain gradient sky)
+    version: int = 7              # 7: camera sway (6: sharper clouds, 5: soft clouds, 4: plain gradient sky)
 
 
 def _frame_numbers(n: int, keep: int, every: int) -> np.ndarray:
@@ -52,7 +52,8 @@ def _frame_numbers(n: int, keep: int, every: int) -> np.ndarray:
     return (idx // keep) * every + idx % keep
 
 
-def render_sequence(rng: np.random.Generator, kind: str, n_frames: int, keep: int, every: int):
+def render_sequence(rng: np.random.Generator, kind: str, n_frames: int, keep: int, every: int,
+                    sway_rng: np.random.Generator | None = None):
     h, w = FRAME_SHAPES[rng.integers(len(FRAME_SHAPES))]
     f = rng.uniform(0.5, 1.2) * w
     K = np.eye(4)
@@ -60,7 +61,7 @@ def render_sequence(rng: np.random.Generator, kind: str, n_frames: int, keep: in
     K[0, 2] = (w - 1) / 2 + rng.uniform(-0.1, 0.1) * w
     K[1, 2] = (h - 1) / 2 + rng.uniform(-0.1, 0.1) * h
     numbers = _frame_numbers(n_frames, keep, every)
-    poses_all = random_trajectory(rng, kind, int(numbers[-1]) + 1)
+    poses_all = random_trajectory(rng, kind, int(numbers[-1]) + 1, sway_rng)
     length = float(poses_all[-1, 2, 3]) + 2
     scene = random_scene(rng, kind, length)
     for n in numbers:
@@ -77,8 +78,10 @@ def _render_one(job) -> tuple[str, str, dict[str, list[str]]]:
     if test:
         (tmp / seq / "depth").mkdir()
     pose_lines, stems = [], []
+    # Version 7's camera sway has its own stream: the worlds and paths stay those of version 6.
+    sway_rng = np.random.default_rng([cfg.seed, i, 7]) if cfg.version >= 7 else None
     for num, rgb, depth, pose, K in render_sequence(np.random.default_rng([cfg.seed, i]), kind, n,
-                                                     cfg.keep, cfg.every):
+                                                     cfg.keep, cfg.every, sway_rng):
         stem = f"{num:010d}"
         cv2.imwrite(str(tmp / seq / f"{stem}.png"), (rgb[..., ::-1] * 255 + 0.5).astype(np.uint8))
         if test:

@@ -356,8 +356,31 @@ def euler_to_matrix(yaw: float, pitch: float, roll: float) -> np.ndarray:
     return Ry @ Rx @ Rz
 
 
-def random_trajectory(rng: np.random.Generator, kind: str, n_frames: int) -> np.ndarray:
-    """Smooth camera-to-world poses (n_frames, 4, 4) at 10 fps: hand-held walk or steady driving."""
+def camera_sway(rng: np.random.Generator, kind: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fast yaw and pitch oscillations (radians) added to a trajectory: a car's body sway and turns
+    of the road, a walker's head and hand shake; about 1 degree per frame at their steepest.
+
+    Under pure translation the sky at infinity does not move, so the unwarped support matches it
+    exactly and automasking drops it from the loss whatever its predicted depth: a sky the network
+    has put near is never corrected. Rotation moves the sky between frames, the identity loss
+    loses there, and the warp (translation parallax: none only at infinity) decides its depth.
+    """
+    if kind == "driving":
+        amp_yaw, per_yaw = rng.uniform(1.0, 2.5), rng.uniform(8, 16)
+        amp_pitch, per_pitch = rng.uniform(0.3, 0.8), rng.uniform(6, 12)
+    else:
+        amp_yaw, per_yaw = rng.uniform(0.5, 1.5), rng.uniform(5, 10)
+        amp_pitch, per_pitch = rng.uniform(0.5, 1.2), rng.uniform(5, 9)
+    yaw = np.deg2rad(amp_yaw) * np.sin(2 * np.pi * t / per_yaw + rng.uniform(0, 2 * np.pi))
+    pitch = np.deg2rad(amp_pitch) * np.sin(2 * np.pi * t / per_pitch + rng.uniform(0, 2 * np.pi))
+    return yaw, pitch
+
+
+def random_trajectory(rng: np.random.Generator, kind: str, n_frames: int,
+                      sway_rng: np.random.Generator | None = None) -> np.ndarray:
+    """Smooth camera-to-world poses (n_frames, 4, 4) at 10 fps: hand-held walk or steady driving,
+    with ``camera_sway`` drawn from ``sway_rng`` when given (its own stream: the same worlds and
+    paths with or without it)."""
     t = np.arange(n_frames, dtype=np.float64)
     if kind == "driving":
         speed = rng.uniform(0.6, 1.2)
@@ -376,6 +399,9 @@ def random_trajectory(rng: np.random.Generator, kind: str, n_frames: int) -> np.
         pitch = np.deg2rad(rng.uniform(-2, 10)) + np.deg2rad(rng.uniform(1, 4)) * np.sin(2 * np.pi * t / rng.uniform(20, 50))
         roll = np.deg2rad(rng.uniform(0.5, 3)) * np.sin(2 * np.pi * t / rng.uniform(25, 60))
     z = speed * t
+    if sway_rng is not None:
+        d_yaw, d_pitch = camera_sway(sway_rng, kind, t)
+        yaw, pitch = yaw + d_yaw, pitch + d_pitch
     poses = np.tile(np.eye(4), (n_frames, 1, 1))
     for i in range(n_frames):
         poses[i, :3, :3] = euler_to_matrix(yaw[i], pitch[i], roll[i])
