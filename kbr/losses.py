@@ -5,7 +5,7 @@ import torch
 from torch import Tensor
 import torch.nn.functional as F
 
-__all__ = ["ssim", "photometric_loss", "stacked_photometric_loss", "reconstruction_loss", "smoothness_loss"]
+__all__ = ["reflect_box_mean3", "ssim", "photometric_loss", "stacked_photometric_loss", "reconstruction_loss", "smoothness_loss"]
 
 
 def _sum3x3(x: Tensor) -> Tensor:
@@ -35,16 +35,13 @@ class ReflectBoxMean3(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor) -> Tensor:
         gp = _sum3x3(F.pad(grad / 9, (2, 2, 2, 2)))        # gradient of the padded input
-        gi = gp[..., 1:-1, 1:-1].clone()
-        gi[..., 1, :] += gp[..., 0, 1:-1]
-        gi[..., -2, :] += gp[..., -1, 1:-1]
-        gi[..., :, 1] += gp[..., 1:-1, 0]
-        gi[..., :, -2] += gp[..., 1:-1, -1]
-        gi[..., 1, 1] += gp[..., 0, 0]
-        gi[..., 1, -2] += gp[..., 0, -1]
-        gi[..., -2, 1] += gp[..., -1, 0]
-        gi[..., -2, -2] += gp[..., -1, -1]
-        return gi
+        # Fold the mirrored border back: padded row 0 is input row 1 (padded row 2), the last padded
+        # row is input row H-2 (padded row -3); rows first, so the corners travel with the columns.
+        gp[..., 2, :] += gp[..., 0, :]
+        gp[..., -3, :] += gp[..., -1, :]
+        gp[..., :, 2] += gp[..., :, 0]
+        gp[..., :, -3] += gp[..., :, -1]
+        return gp[..., 1:-1, 1:-1]
 
 
 def reflect_box_mean3(x: Tensor) -> Tensor:

@@ -132,8 +132,10 @@ class KBRModule(L.LightningModule):
         disp_up = torch.stack([F.interpolate(disps[k], size=(h, w), mode="bilinear", align_corners=False)
                                for k in scales])                                  # (S, B, 1, H, W)
         depth = sigmoid_to_depth(disp_up, hp.min_depth, hp.max_depth)
-        warped = warp_supports(supports, depth, K, T, hp.convention, return_valid=hp.mask_out_of_view)
-        warped, valid = warped if hp.mask_out_of_view else (warped, None)       # (S, N, B, 3, H, W)
+        if hp.mask_out_of_view:                                                  # (S, N, B, 3, H, W)
+            warped, valid = warp_supports(supports, depth, K, T, hp.convention, return_valid=True)
+        else:
+            warped, valid = warp_supports(supports, depth, K, T, hp.convention), None
         identity = None
         if hp.automask:  # the unwarped supports do not depend on the scale: compute once
             identity = stacked_photometric_loss(target, supports, hp.ssim_weight)
@@ -212,10 +214,9 @@ class KBRModule(L.LightningModule):
     def configure_optimizers(self):
         hp = self.hparams
         groups = parameter_groups(self, hp.weight_decay)
-        # The fused kernel: one pass over all parameters, about a third of the time of the default
-        # (foreach) step on CPU (P1: 23 against 70 ms), equal to ~1e-8 after several steps.
-        fused = all(p.device.type in ("cpu", "cuda") and p.dtype.is_floating_point
-                    for g in groups for p in g["params"])
+        # The fused kernel: a third of the time of the default (foreach) step on CPU (P1: 23 against
+        # 70 ms), parameters equal to 3e-8 after 8 steps. It exists for CPU and CUDA tensors only.
+        fused = all(p.device.type in ("cpu", "cuda") for p in self.parameters())
         opt = torch.optim.AdamW(groups, lr=hp.lr, fused=fused or None)
         sch = dict(hp.scheduler or {})
         interval = sch.pop("interval", "epoch")
