@@ -19,6 +19,11 @@ median AbsRel: ``disp_corr`` is the mean Pearson correlation of predicted and tr
 GT-valid pixels (negative when inverted; the panels, normalised to their 95th percentile, can look
 inverted when the sky takes the top of the range).
 
+Does the pose network see the motion? ``pose`` compares its target->support transforms on the test
+split's consecutive triplets with the true ones (translation direction cosine, rotation error and
+the yaw/pitch correlation across pairs): depth can be learned from a constant pose (the minimum
+reprojection keeps whichever support that pose explains), the sky cannot (only rotation moves it).
+
 Also reports the learned focal length against the true one (learned K on).
 
     python benchmarks/learning.py                      # trains with the default config first
@@ -177,6 +182,78 @@ def learned_focal(model, datamodule) -> dict:
             "fx_rel_err_mean": float(np.mean(np.abs(est / true - 1)))}
 
 
+def _small_angles(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (..., 3) sin(angle) * axis in degrees: pitch (x), yaw (y), roll (z)."""
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    return np.degrees(v / 2)
+
+
+def pose_errors(T_pred: np.ndarray, T_true: np.ndarray, groups: np.ndarray | None = None) -> dict:
+    """Predicted against true target->support transforms (P, 4, 4), scale-free: translation
+    direction (mean cosine, and the share of pairs whose direction is right within 90 degrees),
+    rotation (mean geodesic error, true and predicted magnitudes, in degrees) and the Pearson
+    correlation of the yaw and pitch components across pairs, within ``groups`` (e.g. the
+    sequence of each pair: each group's mean removed first, so that a constant per-sequence bias
+    does not count). A network that ignores the direction of motion scores about 0 on the cosine
+    and the correlations."""
+    tp, tt = T_pred[:, :3, 3], T_true[:, :3, 3]
+    keep = np.linalg.norm(tt, axis=1) > 1e-9
+    cos = (tp * tt).sum(1)[keep] / np.maximum(np.linalg.norm(tp, axis=1)[keep] * np.linalg.norm(tt, axis=1)[keep], 1e-12)
+    Rp, Rt = T_pred[:, :3, :3], T_true[:, :3, :3]
+
+    def angle(R):
+        return np.degrees(np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)))
+
+    ap, at = _small_angles(Rp), _small_angles(Rt)
+    if groups is not None:
+        for g in np.unique(groups):
+            sel = groups == g
+            ap[sel] -= ap[sel].mean(0)
+            at[sel] -= at[sel].mean(0)
+
+    def corr(a, b):
+        return float(np.corrcoef(a, b)[0, 1]) if np.std(a) > 1e-9 and np.std(b) > 1e-9 else 0.0
+
+    return {"pairs": int(len(T_pred)), "t_dir_cos": float(cos.mean()) if cos.size else float("nan"),
+            "t_dir_right": float((cos > 0).mean()) if cos.size else float("nan"),
+            "rot_err_deg": float(angle(np.swapaxes(Rp, -1, -2) @ Rt).mean()),
+            "rot_true_deg": float(angle(Rt).mean()), "rot_pred_deg": float(angle(Rp).mean()),
+            "yaw_corr": corr(ap[:, 1], at[:, 1]), "pitch_corr": corr(ap[:, 0], at[:, 0])}
+
+
+@torch.no_grad()
+def pose_accuracy(model, items, data_root: Path, n_pixels: int) -> dict:
+    """The pose network on the test split's consecutive triplets (t-1, t, t+1), both supports, at
+    the evaluation input size, against the true relative poses from poses.txt (``pose_errors``)."""
+    from kbr.data.base import resize_image
+    from kbr.eval.evaluate import network_input_shape
+
+    by_seq: dict[str, dict[str, dict]] = {}
+    for it in items:
+        by_seq.setdefault(it["seq"], {})[it["stem"]] = it
+    model.eval()
+    pred, true, groups = [], [], []
+    for seq, frames in sorted(by_seq.items()):
+        poses = read_poses(data_root, seq)
+        stems = sorted(frames)
+        width = len(stems[0])
+        for stem in stems:
+            prev, nxt = f"{int(stem) - 1:0{width}d}", f"{int(stem) + 1:0{width}d}"
+            if prev not in frames or nxt not in frames:
+                continue
+            trio = [frames[s]["image"] for s in (stem, prev, nxt)]
+            shape = network_input_shape(*trio[0].shape[:2], n_pixels)
+            x = torch.stack([torch.from_numpy(np.ascontiguousarray(resize_image(im, shape)[0])).permute(2, 0, 1)
+                             for im in trio]).float().div(255)
+            T, _ = model.predict_poses(x[None, 0], x[None, 1:], torch.tensor([[-1, 1]]))
+            pred.extend(T[:, 0].numpy().astype(np.float64))
+            true.extend(np.linalg.inv(poses[s]) @ poses[stem] for s in (prev, nxt))
+            groups += [seq, seq]
+    if not pred:
+        return {"pairs": 0}
+    return pose_errors(np.stack(pred), np.stack(true), np.array(groups))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", type=Path, help="finished run folder (has checkpoints/last.ckpt)")
@@ -232,6 +309,7 @@ def main() -> None:
         write_panel(args.panel, network_predictor(trained.depth_net, n_pix), items, args.panel_frames)
     if trained.learn_K:
         res["learned_K"] = learned_focal(trained, datamodule)
+    res["pose"] = pose_accuracy(trained, items, data_root, n_pix)
     res["data_root"] = str(data_root)
 
     names = ("untrained", "ground_plane_prior", "trained")
@@ -245,7 +323,8 @@ def main() -> None:
                       **{f"sky_farther_{k}": res[f"{k}_sky"]["sky_farther"] for k in names},
                       "sky_farther_p90_trained": res["trained_sky"]["sky_farther_p90"],
                       **{f"disp_corr_{k}": res[f"{k}_disp_corr"] for k in names},
-                      "pass_sky(>0.95)": res["trained_sky"]["sky_farther"] > 0.95}
+                      "pass_sky(>0.95)": res["trained_sky"]["sky_farther"] > 0.95,
+                      **{f"pose_{k}": res["pose"].get(k) for k in ("t_dir_cos", "rot_err_deg", "yaw_corr")}}
     (out_dir / "learning_benchmark.json").write_text(json.dumps(res, indent=2))
     if args.json:
         print(json.dumps(res, indent=2))

@@ -190,3 +190,54 @@ def test_learning_disparity_correlation_and_sky_order():
     near_sky = valid_disp.copy()
     near_sky[0] = 1.0
     assert learning.sky_counts(near_sky, depth, ground)["farther"] == 0
+
+
+def _pose(yaw_deg: float, pitch_deg: float, t) -> np.ndarray:
+    from kbr.data.synthetic.scene import euler_to_matrix
+
+    T = np.eye(4)
+    T[:3, :3] = euler_to_matrix(np.radians(yaw_deg), np.radians(pitch_deg), 0.0)
+    T[:3, 3] = t
+    return T
+
+
+def test_learning_pose_errors_on_hand_made_transforms():
+    """The learning benchmark's pose numbers: the truth scores cosine 1, error 0, correlations 1; a
+    translation reversed for every pair scores cosine -1; a constant prediction that ignores the
+    direction of motion (the same for a forward and a backward pair) scores cosine 0 and no yaw
+    correlation; a yaw off by 2 degrees is a 2-degree error whatever the scale of the translation."""
+    import learning
+
+    yaws, pitches = [1.0, -0.5, 0.8, -1.2], [0.3, -0.2, 0.1, 0.4]
+    true = np.stack([_pose(y, p, [0.1 * s, 0.0, 1.0 * s]) for y, p, s in zip(yaws, pitches, [1, -1, 1, -1])])
+    same = learning.pose_errors(true, true)
+    assert same["t_dir_cos"] == pytest.approx(1.0) and same["t_dir_right"] == 1.0
+    assert same["rot_err_deg"] == pytest.approx(0.0, abs=1e-5)
+    assert same["yaw_corr"] == pytest.approx(1.0) and same["pitch_corr"] == pytest.approx(1.0)
+    assert same["rot_true_deg"] == pytest.approx(same["rot_pred_deg"])
+
+    reversed_t = true.copy()
+    reversed_t[:, :3, 3] *= -1
+    assert learning.pose_errors(reversed_t, true)["t_dir_cos"] == pytest.approx(-1.0)
+
+    constant = np.stack([_pose(-1.0, 0.0, [0.0, 0.0, 0.01])] * 4)
+    c = learning.pose_errors(constant, true)
+    assert c["t_dir_cos"] == pytest.approx(0.0, abs=0.05) and c["t_dir_right"] == 0.5
+    assert c["yaw_corr"] == 0.0
+
+    off = np.stack([_pose(y + 2.0, p, 100 * T[:3, 3]) for y, p, T in zip(yaws, pitches, true)])
+    assert learning.pose_errors(off, true)["rot_err_deg"] == pytest.approx(2.0, abs=0.02)
+    assert learning.pose_errors(off, true)["t_dir_cos"] == pytest.approx(1.0)
+
+
+def test_learning_pose_correlation_is_within_sequences():
+    """A per-sequence yaw bias that follows the sequences' mean yaw is not a sign of seeing the
+    motion: pooled, it correlates; within the groups, the constant-per-sequence prediction scores 0."""
+    import learning
+
+    true = np.stack([_pose(y, 0.0, [0, 0, 1]) for y in [0.9, 1.1, 1.0, -1.1, -0.9, -1.0]])
+    biased = np.stack([_pose(b, 0.0, [0, 0, 1]) for b in [1.0] * 3 + [-1.0] * 3])
+    groups = np.array(["a"] * 3 + ["b"] * 3)
+    assert learning.pose_errors(biased, true)["yaw_corr"] > 0.9
+    assert learning.pose_errors(biased, true, groups)["yaw_corr"] == 0.0
+    assert learning.pose_errors(true, true, groups)["yaw_corr"] == pytest.approx(1.0)
