@@ -21,7 +21,8 @@ inverted when the sky takes the top of the range).
 
 Does the pose network see the motion? ``pose`` compares its target->support transforms on the test
 split's consecutive triplets with the true ones (translation direction cosine, rotation error and
-the yaw/pitch correlation across pairs): depth can be learned from a constant pose (the minimum
+the yaw/pitch correlation across pairs; a run trained with ``method.fwd_pose=true`` needs that
+override here too): depth can be learned from a constant pose (the minimum
 reprojection keeps whichever support that pose explains), the sky cannot (only rotation moves it).
 
 Also reports the learned focal length against the true one (learned K on).
