@@ -226,8 +226,7 @@ def pose_errors(T_pred: np.ndarray, T_true: np.ndarray, groups: np.ndarray | Non
 def pose_accuracy(model, items, data_root: Path, n_pixels: int) -> dict:
     """The pose network on the test split's consecutive triplets (t-1, t, t+1), both supports, at
     the evaluation input size, against the true relative poses from poses.txt (``pose_errors``)."""
-    from kbr.data.base import resize_image
-    from kbr.eval.evaluate import network_input_shape
+    from kbr.eval.evaluate import network_input
 
     by_seq: dict[str, dict[str, dict]] = {}
     for it in items:
@@ -236,20 +235,18 @@ def pose_accuracy(model, items, data_root: Path, n_pixels: int) -> dict:
     pred, true, groups = [], [], []
     for seq, frames in sorted(by_seq.items()):
         poses = read_poses(data_root, seq)
-        stems = sorted(frames)
-        width = len(stems[0])
-        for stem in stems:
-            prev, nxt = f"{int(stem) - 1:0{width}d}", f"{int(stem) + 1:0{width}d}"
-            if prev not in frames or nxt not in frames:
-                continue
-            trio = [frames[s]["image"] for s in (stem, prev, nxt)]
-            shape = network_input_shape(*trio[0].shape[:2], n_pixels)
-            x = torch.stack([torch.from_numpy(np.ascontiguousarray(resize_image(im, shape)[0])).permute(2, 0, 1)
-                             for im in trio]).float().div(255)
-            T, _ = model.predict_poses(x[None, 0], x[None, 1:], torch.tensor([[-1, 1]]))
-            pred.extend(T[:, 0].numpy().astype(np.float64))
-            true.extend(np.linalg.inv(poses[s]) @ poses[stem] for s in (prev, nxt))
-            groups += [seq, seq]
+        width = len(next(iter(frames)))
+        x = {stem: network_input(it["image"], n_pixels) for stem, it in frames.items()}
+        trios = [(f"{int(s) - 1:0{width}d}", s, f"{int(s) + 1:0{width}d}") for s in sorted(frames)]
+        trios = [t for t in trios if t[0] in frames and t[2] in frames]
+        if not trios:
+            continue
+        target = torch.stack([x[s] for _, s, _ in trios])
+        supports = torch.stack([torch.stack([x[p], x[n]]) for p, _, n in trios])
+        T, _ = model.predict_poses(target, supports, torch.tensor([[-1, 1]] * len(trios)))   # (2, B, 4, 4)
+        pred.extend(T.transpose(0, 1).reshape(-1, 4, 4).double().numpy())
+        true.extend(np.linalg.inv(poses[sup]) @ poses[s] for p, s, n in trios for sup in (p, n))
+        groups += [seq] * (2 * len(trios))
     if not pred:
         return {"pairs": 0}
     return pose_errors(np.stack(pred), np.stack(true), np.array(groups))

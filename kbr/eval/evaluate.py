@@ -167,6 +167,12 @@ def network_input_shape(h: int, w: int, n_pixels: int) -> tuple[int, int]:
     return round_to_multiple((n_pixels / r) ** 0.5), round_to_multiple((n_pixels * r) ** 0.5)
 
 
+def network_input(image: np.ndarray, n_pixels: int) -> torch.Tensor:
+    """An RGB uint8 image (h, w, 3) as a network input (3, H, W) in [0, 1] at ``network_input_shape``."""
+    x, _, _ = resize_image(image, network_input_shape(*image.shape[:2], n_pixels))
+    return torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1).float().div(255)
+
+
 @torch.no_grad()
 def predict_disparity(depth_net: torch.nn.Module, image: np.ndarray, n_pixels: int,
                       device: torch.device | str = "cpu") -> np.ndarray:
@@ -175,8 +181,7 @@ def predict_disparity(depth_net: torch.nn.Module, image: np.ndarray, n_pixels: i
     depends on it)."""
     from kbr.eval.predict import scaled_disparity
 
-    x, _, _ = resize_image(image, network_input_shape(*image.shape[:2], n_pixels))
-    x = torch.from_numpy(x).permute(2, 0, 1)[None].float().div(255).to(device)
+    x = network_input(image, n_pixels)[None].to(device)
     return scaled_disparity(depth_net(x)[0][0, 0].float()).cpu().numpy()
 
 
