@@ -11,7 +11,11 @@ whose predicted depth is farther than the median predicted depth of the same ima
 ground truth: GT-valid pixels (min < depth < max) whose 3-D point, back-projected with the true K
 and camera-to-world pose (poses.txt), lies on the world's ground plane y = 0 (not rocks, walls,
 hills). ``sky_farther_p90`` is the stricter variant against the 90th percentile (the far ground
-near the horizon). Depth order needs no alignment: the scaleless disparity is compared directly.
+near the horizon). The symptom a person sees first is checked too: ``sky_nearer_near_ground`` is the
+fraction of sky pixels predicted nearer than the near ground (above the 90th percentile of the
+image's ground disparity: the sky shown as the nearest surface), ``ground_ordered_images`` the
+fraction of images whose nearest tenth of the ground (by true depth) comes out nearer on average
+than its farthest tenth. Depth order needs no alignment: the scaleless disparity is compared directly.
 
 Is it depth at all? lsqr alignment fits a scale of either sign and a shift, so an inverted map
 (near objects far) still scores a fair lsqr AbsRel, and a disparity with a large offset a poor
@@ -83,24 +87,33 @@ def ground_mask(depth: np.ndarray, K: np.ndarray, cam_to_world: np.ndarray, min_
 
 def sky_counts(disp: np.ndarray, depth: np.ndarray, ground: np.ndarray) -> dict | None:
     """Sky pixels (GT 0) predicted farther (lower disparity) than the median / 90th-percentile-far
-    ground pixel of this image; None when the image has no sky or no ground."""
+    ground pixel of this image, and nearer than its near ground (above the ground's 90th-percentile
+    disparity: the sky shown as the nearest surface); ``ground_ordered``: the nearest tenth of the
+    ground (by true depth) has a higher mean predicted disparity than the farthest tenth. None when
+    the image has no sky or no ground."""
     disp = upsample_disparity(disp, depth.shape)
     sky = depth == 0
     if not sky.any() or not ground.any():
         return None
-    g = disp[ground]
+    g, z = disp[ground], depth[ground]
+    near, far = z <= np.percentile(z, 10), z >= np.percentile(z, 90)
     return {"sky": int(sky.sum()), "farther": int((disp[sky] < np.median(g)).sum()),
-            "farther_p90": int((disp[sky] < np.percentile(g, 10)).sum())}
+            "farther_p90": int((disp[sky] < np.percentile(g, 10)).sum()),
+            "nearer_near_ground": int((disp[sky] > np.percentile(g, 90)).sum()),
+            "ground_ordered": bool(g[near].mean() > g[far].mean())}
 
 
 def sky_summary(counts: list[dict | None]) -> dict:
     c = [x for x in counts if x is not None]
     if not c:
         return {"sky_farther": float("nan"), "sky_farther_p90": float("nan"), "sky_farther_image_mean": float("nan"),
+                "sky_nearer_near_ground": float("nan"), "ground_ordered_images": float("nan"),
                 "sky_pixels": 0, "sky_images": 0}
     n = sum(x["sky"] for x in c)
     return {"sky_farther": sum(x["farther"] for x in c) / n, "sky_farther_p90": sum(x["farther_p90"] for x in c) / n,
             "sky_farther_image_mean": float(np.mean([x["farther"] / x["sky"] for x in c])),
+            "sky_nearer_near_ground": sum(x["nearer_near_ground"] for x in c) / n,
+            "ground_ordered_images": float(np.mean([x["ground_ordered"] for x in c])),
             "sky_pixels": n, "sky_images": len(c)}
 
 
@@ -320,6 +333,8 @@ def main() -> None:
                       **{f"AbsRel_median_{k}": res[f"{k}_median"]["AbsRel"] for k in names},
                       **{f"sky_farther_{k}": res[f"{k}_sky"]["sky_farther"] for k in names},
                       "sky_farther_p90_trained": res["trained_sky"]["sky_farther_p90"],
+                      "sky_nearer_near_ground_trained": res["trained_sky"]["sky_nearer_near_ground"],
+                      "ground_ordered_images_trained": res["trained_sky"]["ground_ordered_images"],
                       **{f"disp_corr_{k}": res[f"{k}_disp_corr"] for k in names},
                       "pass_sky(>0.95)": res["trained_sky"]["sky_farther"] > 0.95,
                       **{f"pose_{k}": res["pose"].get(k) for k in ("t_dir_cos", "rot_err_deg", "yaw_corr")}}

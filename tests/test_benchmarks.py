@@ -186,10 +186,18 @@ def test_learning_disparity_correlation_and_sky_order():
     far_sky = valid_disp.copy()
     far_sky[0] = 0.001
     c = learning.sky_counts(far_sky, depth, ground)
-    assert c == {"sky": 5, "farther": 5, "farther_p90": 5}
+    assert c == {"sky": 5, "farther": 5, "farther_p90": 5, "nearer_near_ground": 0, "ground_ordered": True}
     near_sky = valid_disp.copy()
     near_sky[0] = 1.0
-    assert learning.sky_counts(near_sky, depth, ground)["farther"] == 0
+    c = learning.sky_counts(near_sky, depth, ground)
+    assert c["farther"] == 0 and c["nearer_near_ground"] == 5 and c["ground_ordered"]
+    # ground upside down (far ground brightest), sky between: farther than the median, not nearest
+    flipped = np.where(depth > 0, depth / 50.0, 0.0)
+    flipped[0] = 0.5
+    c = learning.sky_counts(flipped, depth, ground)
+    assert not c["ground_ordered"] and c["nearer_near_ground"] == 0
+    s = learning.sky_summary([learning.sky_counts(far_sky, depth, ground), c, None])
+    assert s["sky_nearer_near_ground"] == 0.0 and s["ground_ordered_images"] == 0.5 and s["sky_images"] == 2
 
 
 def _pose(yaw_deg: float, pitch_deg: float, t) -> np.ndarray:
