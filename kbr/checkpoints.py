@@ -289,6 +289,9 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", pose: 
             raise KeyError(f"the config of '{path}' has no model.depth_net")
         depth = _instantiate_ours(depth_node, "depth_net", path)
         pose_node = _model_node(cfg, "pose_net", path) if pose and pose_w else None
+        if pose and pose_w and pose_node is None:
+            raise CheckpointError(f"'{path}' holds pose-network weights but its config has no model.pose_net "
+                                  "to build it")
         pose_net = _instantiate_ours(pose_node, "pose_net", path) if pose_node is not None else None
         model = cfg.get("model") or {}
         min_depth, max_depth = float(model.get("min_depth", 0.1)), float(model.get("max_depth", 100.0))
@@ -296,7 +299,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", pose: 
         official = state["hyper_parameters"]["cfg"]
         net_cfg = official["net"]
         depth = build_official_depth(dict(net_cfg["depth"]))
-        pose_net = build_official_pose(dict(net_cfg["pose"])) if pose and pose_w and "pose" in net_cfg else None
+        if pose and pose_w and "pose" not in net_cfg:
+            raise CheckpointError(f"'{path}' holds pose-network weights (nets.pose.*) but "
+                                  "hyper_parameters['cfg']['net'] has no 'pose' entry to build it")
+        pose_net = build_official_pose(dict(net_cfg["pose"])) if pose and pose_w else None
         trainer = official.get("trainer") or {}
         # The official trainer maps the sigmoid with its trainer.min/max_depth (0.1/100 for KBR).
         min_depth = float(trainer.get("min_depth") or 0.1)

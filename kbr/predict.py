@@ -368,20 +368,26 @@ class Failure:
     message: str
 
 
-def collect_sources(inputs: Iterable[str | Path]) -> tuple[list[Source], list[str]]:
+def output_names(name: str, depth: bool = False, ply: bool = False) -> dict[str, str]:
+    """The files (relative to --out) that the image or video frame ``name`` writes, by role; the one
+    place that names them (the writer and the overwrite checks)."""
+    names = {"disp": f"{name}.npy", "disp_png": f"{name}.png"}
+    if depth:
+        names |= {"depth": f"{name}_depth.npy", "depth_png": f"{name}_depth.png"}
+    if ply:
+        names["ply"] = f"{name}.ply"
+    return names
+
+
+def collect_sources(inputs: Iterable[str | Path], out: Path | None = None, depth: bool = False,
+                    ply: bool = False) -> tuple[list[Source], list[str]]:
     """Images, images inside folders (sorted, not recursive) and videos; one message per bad input.
-    Two inputs that would write the same outputs: the later one fails."""
-    sources, failures, taken = [], [], {}
 
-    def add(p: Path, kind: str) -> None:
-        key = p.stem + ("/" if kind == "video" else "")
-        if key in taken:
-            failures.append(f"'{p}' would overwrite the outputs of '{taken[key]}' (both named '{p.stem}'): "
-                            "predict it in a separate run with another --out")
-            return
-        taken[key] = p
-        sources.append(Source(p, kind, p.stem))
-
+    ``depth``/``ply``: the run writes those outputs too. An input fails when it would write a file
+    another input writes (the later one fails: ``a.png`` and ``a_depth.png`` with --depth) or, given
+    ``out``, when one of its outputs is an input file (--out set to the folder of the images).
+    """
+    candidates, failures = [], []
     for raw in inputs:
         p = Path(raw)
         ext = p.suffix.lower()
@@ -389,17 +395,37 @@ def collect_sources(inputs: Iterable[str | Path]) -> tuple[list[Source], list[st
             files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_EXTS)
             if not files:
                 failures.append(f"folder '{p}' holds no images ({', '.join(IMAGE_EXTS)})")
-            for f in files:
-                add(f, "image")
+            candidates += [(f, "image") for f in files]
         elif not p.exists():
             failures.append(f"'{p}' does not exist")
         elif ext in IMAGE_EXTS:
-            add(p, "image")
+            candidates.append((p, "image"))
         elif ext in VIDEO_EXTS:
-            add(p, "video")
+            candidates.append((p, "video"))
         else:
             failures.append(f"'{p}' is not an image or video file (extension '{ext or 'none'}'; images: "
                             f"{' '.join(IMAGE_EXTS)}; videos: {' '.join(VIDEO_EXTS)})")
+    protected = {p.resolve(): p for p, _ in candidates}
+    sources, taken = [], {}
+    for p, kind in candidates:
+        outputs = [f"{p.stem}/"] if kind == "video" else list(output_names(p.stem, depth, ply).values())
+        clash = next((o for o in outputs if o in taken), None)
+        if clash is not None:
+            failures.append(f"'{p}' would overwrite the outputs of '{taken[clash]}' (both write '{clash}'): "
+                            "predict it in a separate run with another --out")
+            continue
+        if out is not None:
+            if kind == "video":
+                folder = (out / p.stem).resolve()
+                hit = next((q for r, q in protected.items() if r.parent == folder), None)
+            else:
+                hit = next((protected[r] for r in ((out / o).resolve() for o in outputs) if r in protected), None)
+            if hit is not None:
+                failures.append(f"'{p}': its outputs would overwrite the input '{hit}': choose an --out "
+                                "outside the input folders")
+                continue
+        taken.update((o, p) for o in outputs)
+        sources.append(Source(p, kind, p.stem))
     return sources, failures
 
 
@@ -413,10 +439,17 @@ def frame_selector(native_fps: float, fps: float | None, every: int | None) -> C
     return lambda i: i == 0 or math.floor(i * ratio) != math.floor((i - 1) * ratio)
 
 
-def _open_video(path: Path):
+def _video_capture(path: Path):
     import cv2
 
-    cap = cv2.VideoCapture(str(path))
+    # FFmpeg's own log lines ("moov atom not found") would come on top of our one line per bad video;
+    # read when OpenCV first starts FFmpeg in this process
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    return cv2.VideoCapture(str(path))
+
+
+def _open_video(path: Path):
+    cap = _video_capture(path)
     if not cap.isOpened():
         raise InputError(f"unreadable video '{path}' (OpenCV cannot open it)")
     return cap
@@ -453,7 +486,7 @@ def estimated_frames(src: Source, fps: float | None, every: int | None) -> int:
         return 1
     import cv2
 
-    cap = cv2.VideoCapture(str(src.path))
+    cap = _video_capture(src.path)
     n, native = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0), cap.get(cv2.CAP_PROP_FPS) or 0.0
     cap.release()
     if every is not None:
@@ -642,8 +675,9 @@ class _Predictor:
         if f.index is not None:
             info["frame"] = f.index
         self.report.items[f.name] = info
-        save_npy(out / f"{f.name}.npy", disp)
-        save_image(out / f"{f.name}.png", colourise_disparity_turbo(disp))
+        names = output_names(f.name, depth=True, ply=True)
+        save_npy(out / names["disp"], disp)
+        save_image(out / names["disp_png"], colourise_disparity_turbo(disp))
         if not (self.opts.depth or self.opts.ply or self.align):
             return
         depth = self.model.to_depth(disp).astype(np.float64)
@@ -652,12 +686,12 @@ class _Predictor:
                 depth, sparse_depth_for(self.align, f.name, self.opts.png_scale), f.name)
             depth, info["scale"] = depth * scale, scale
         if self.opts.depth or self.align:
-            save_npy(out / f"{f.name}_depth.npy", depth.astype(np.float32))
-            save_image(out / f"{f.name}_depth.png", depth_png16(depth, self.opts.png_scale))
+            save_npy(out / names["depth"], depth.astype(np.float32))
+            save_image(out / names["depth_png"], depth_png16(depth, self.opts.png_scale))
         if self.opts.ply:
             K, source = self.intrinsics(f)
             info["K"], info["K_source"] = [float(v) for v in K], source
-            write_ply(out / f"{f.name}.ply", backproject_image(depth, K), f.rgb, binary=not self.opts.ply_ascii,
+            write_ply(out / names["ply"], backproject_image(depth, K), f.rgb, binary=not self.opts.ply_ascii,
                       comments=[f"kbr-predict {f.source.path.name}", f"K fx={K[0]:.6g} fy={K[1]:.6g} "
                                 f"cx={K[2]:.6g} cy={K[3]:.6g} ({source})"])
 
@@ -711,6 +745,18 @@ class _Predictor:
         return np.median(np.concatenate(Ks), axis=0)
 
 
+def check_out_dir(out: Path) -> None:
+    """--out must be a folder, or creatable: its nearest existing ancestor a writable folder (checked
+    before anything runs, without creating it)."""
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"--out '{out}': '{existing}' is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"--out '{out}': '{existing}' is not writable")
+
+
 def run(opts: PredictOptions, model: KBRModel | None = None) -> RunReport:
     """Predict every input; per-input problems are collected in the report, option and checkpoint
     problems raise (ValueError/KeyError/FileNotFoundError, CheckpointError)."""
@@ -725,7 +771,9 @@ def run(opts: PredictOptions, model: KBRModel | None = None) -> RunReport:
     K = parse_K(opts.K) if opts.K else None
     align = parse_align(opts.align) if opts.align else None
     report = RunReport()
-    sources, report.failures = collect_sources(opts.inputs)
+    check_out_dir(opts.out)
+    sources, report.failures = collect_sources(opts.inputs, opts.out, depth=opts.depth or align is not None,
+                                               ply=opts.ply)
     if align is not None and align.file is not None and (len(sources) != 1 or sources[0].kind != "image"):
         raise ValueError(f"--align {align.file} is one image's sparse depth but the inputs hold "
                          f"{len(sources)} images/videos: give a folder of <name>.npy/.png files instead")

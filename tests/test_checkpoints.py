@@ -149,6 +149,26 @@ def test_strict_loading_names_missing_unexpected_and_mis_shaped_keys(official_ck
         load_checkpoint(tmp_path / "no_K.ckpt")
 
 
+def test_pose_weights_without_a_pose_config_fail_clearly(official_ckpt, tmp_path):
+    """Pose weights are never dropped silently: without the settings to build their network the load
+    fails naming the file and the missing entry; pose=False (depth only) still loads."""
+    ck = torch.load(official_ckpt, weights_only=False)
+    del ck["hyper_parameters"]["cfg"]["net"]["pose"]
+    torch.save(ck, tmp_path / "official.ckpt")
+    with pytest.raises(CheckpointError, match=r"official\.ckpt.*nets\.pose.*no 'pose' entry"):
+        load_checkpoint(tmp_path / "official.ckpt")
+    assert load_checkpoint(tmp_path / "official.ckpt", pose=False).pose is None
+
+    depth, pose = official_nets(seed=1)
+    cfg = {"encoder": ENC, "pretrained": False}
+    path = save_kbr_checkpoint(tmp_path / "ours.ckpt", depth, pose, cfg, cfg)
+    ours = torch.load(path, weights_only=False)
+    del ours["kbr_config"]["model"]["pose_net"]
+    torch.save(ours, path)
+    with pytest.raises(CheckpointError, match=r"ours\.ckpt.*no model\.pose_net"):
+        load_checkpoint(path)
+
+
 @pytest.mark.parametrize("option,value", [("dec_name", "hrdepth"), ("use_virtual_stereo", True),
                                           ("mask_name", "explainability"), ("use_stereo_blend", True),
                                           ("out_scales", [1, 2, 3])])

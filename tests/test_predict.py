@@ -200,6 +200,63 @@ def test_bad_inputs_fail_one_line_each_and_the_rest_runs(small_model, images, tm
     assert not (tmp_path / "o2").exists()
 
 
+def test_outputs_never_overwrite_inputs_or_each_other(small_model, images, video, tmp_path, capsys):
+    """--out set to the images' own folder refuses those images (their bytes unchanged); a.png and
+    a_depth.png collide only when --depth writes a_depth.*; a mix of an image, a folder and a video
+    runs in one call; an --out that cannot be a folder is one line, exit 2, before anything runs."""
+    import hashlib
+    import shutil
+
+    ckpt = small_model[0]
+    own = tmp_path / "own"
+    own.mkdir()
+    for name in ("a", "a_depth"):
+        shutil.copy(images / "land.png", own / f"{name}.png")
+    digest = {f.name: hashlib.md5(f.read_bytes()).hexdigest() for f in own.iterdir()}
+    assert predict(ckpt, own, "--out", own) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert sum("would overwrite the input" in line for line in err) == 2, err
+    assert {f.name: hashlib.md5(f.read_bytes()).hexdigest() for f in own.glob("*.png")} == digest
+    assert not list(own.glob("*.npy"))
+
+    assert predict(ckpt, own / "a.png", own / "a_depth.png", "--depth", "--out", tmp_path / "depth") == 2
+    err = capsys.readouterr().err.splitlines()
+    assert sum("would overwrite the outputs of" in line and "a_depth.npy" in line for line in err) == 1, err
+    assert sorted(f.name for f in (tmp_path / "depth").glob("*.npy")) == ["a.npy", "a_depth.npy"]
+    disp = np.load(tmp_path / "depth" / "a.npy")
+    depth = np.load(tmp_path / "depth" / "a_depth.npy")
+    assert depth.min() >= 0.1 and np.corrcoef(disp.ravel(), 1 / depth.ravel())[0, 1] > 0.99   # a's depth, kept
+
+    assert predict(ckpt, own / "a.png", own / "a_depth.png", "--out", tmp_path / "plain") == 0
+    assert sorted(f.name for f in (tmp_path / "plain").glob("*.npy")) == ["a.npy", "a_depth.npy"]
+
+    assert predict(ckpt, images / "land.png", own, video, "--every", "4", "--out", tmp_path / "mix") == 0
+    mix = tmp_path / "mix"
+    assert sorted(str(f.relative_to(mix)) for f in mix.rglob("*.npy")) == [
+        "a.npy", "a_depth.npy", "clip/000000.npy", "clip/000004.npy", "clip/000008.npy", "land.npy"]
+
+    (tmp_path / "file").write_text("x")
+    assert predict(ckpt, images / "land.png", "--out", tmp_path / "file" / "out") == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "is a file, not a folder" in lines[0], lines
+
+
+def test_corrupt_video_is_one_line(small_model, images, tmp_path):
+    """FFmpeg's own complaints are silenced: the only stderr lines are kbr-predict's (a fresh process,
+    as FFmpeg's log level is read once per process)."""
+    import subprocess
+    import sys
+
+    (tmp_path / "bad.mp4").write_text("not a video")
+    r = subprocess.run([sys.executable, "-m", "kbr.cli.predict", "--ckpt", str(small_model[0]),
+                        str(tmp_path / "bad.mp4"), str(images / "land.png"), "--out", str(tmp_path / "out"),
+                        "--width", str(W), "--height", str(H), "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [f"kbr-predict: error: unreadable video '{tmp_path / 'bad.mp4'}' "
+                                             "(OpenCV cannot open it)", "kbr-predict: 1 input(s) failed"], r.stderr
+    assert (tmp_path / "out" / "land.npy").is_file()
+
+
 def test_video_frames_every_and_fps(small_model, video, tmp_path):
     ckpt, depth, _ = small_model
     frames = decoded_frames(video)
@@ -309,9 +366,14 @@ def test_learned_intrinsics_from_video_frames(small_model, video, tmp_path):
 
 
 def test_help_texts_state_defaults(capsys):
-    for action in build_parser()._actions:
-        if action.option_strings and action.dest != "help" and not action.required:
-            assert action.help and "default" in action.help, action.dest
+    from kbr.cli.aggregate import build_parser as aggregate_parser
+
+    for parser in (build_parser(), aggregate_parser()):
+        for action in parser._actions:
+            if action.option_strings and action.dest != "help" and not action.required:
+                assert action.help and "(default" in action.help, (parser.prog, action.dest)
+            elif action.dest != "help":
+                assert action.help, (parser.prog, action.dest)
 
 
 # --- CLI quality of the dataset tools ------------------------------------------------------------

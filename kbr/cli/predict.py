@@ -92,6 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, KeyError, ValueError) as e:
         print(f"kbr-predict: error: {e.args[0] if e.args else e}", file=sys.stderr)
         return 2
+    except OSError as e:   # e.g. a full disk or a folder that became unwritable mid-run
+        where = f" '{e.filename}':" if e.filename else ""
+        print(f"kbr-predict: error:{where} {e.strerror or e}", file=sys.stderr)
+        return 2
     rate = f" ({report.images_per_s:.2f} images/s)" if report.written else ""
     print(f"kbr-predict: {len(report.written)} predictions in {report.seconds:.1f} s{rate} -> {args.out}")
     for msg in report.failures:
