@@ -35,33 +35,38 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kbr-aggregate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("root", help="folder with <variant>[/<tag>]/<seed>/results/<dataset>_<ckpt>_<align>.yaml")
-    p.add_argument("--datasets", nargs="+", help=f"default: the sweep's, else {' '.join(PAPER_DATASETS)}; "
-                                                 "'all': every dataset found")
-    p.add_argument("--metrics", nargs="+", help="default: the sweep's, else AbsRel, F-Score (10), δ.25")
-    p.add_argument("--ckpt")
-    p.add_argument("--align")
-    p.add_argument("--baseline", help="variant that Δ is relative to (default: base)")
-    p.add_argument("--variants", nargs="+", help="only these variants, in this order")
+    p.add_argument("--datasets", nargs="+", help="datasets of the table; 'all': every dataset found "
+                                                 f"(default: the sweep's, else {' '.join(PAPER_DATASETS)})")
+    p.add_argument("--metrics", nargs="+", help="metrics of each dataset (default: the sweep's, else AbsRel, F-Score (10), δ.25)")
+    p.add_argument("--ckpt", help="which checkpoint's results: the <ckpt> of the results file names, e.g. last, "
+                                   "best (default: the sweep's, else last)")
+    p.add_argument("--align", help="which alignment's results: lsqr, median, ... (default: the sweep's, else lsqr)")
+    p.add_argument("--baseline", help="variant that Δ is relative to (default: the sweep's, else base)")
+    p.add_argument("--variants", nargs="+", help="only these variants, in this order (default: every variant found)")
     p.add_argument("--lower-better", nargs="+", default=[], metavar="METRIC",
-                   help="direction of metrics the platform does not know")
-    p.add_argument("--higher-better", nargs="+", default=[], metavar="METRIC")
+                   help="metrics the platform does not know where lower is better (default: none)")
+    p.add_argument("--higher-better", nargs="+", default=[], metavar="METRIC",
+                   help="metrics the platform does not know where higher is better (default: none)")
     p.add_argument("--with-published", nargs="?", const=True, default=None, metavar="DIR",
-                   help="add the published KBR results (shipped with kbr, or DIR in the same layout)")
-    p.add_argument("--csv")
-    p.add_argument("--markdown")
-    p.add_argument("--latex")
+                   help="add the published KBR results (shipped with kbr, or DIR in the same layout) "
+                        "(default: the sweep's, else off)")
+    p.add_argument("--csv", metavar="PATH", help="also write the table as CSV to PATH (default: not written)")
+    p.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown to PATH (default: not written)")
+    p.add_argument("--latex", metavar="PATH", help="also write the table as LaTeX to PATH (default: not written)")
     p.add_argument("--write", action="store_true",
                    help="write ROOT/rank_delta.{md,csv} for the whole sweep (under the sweep lock; also with no "
-                        "results yet)")
+                        "results yet) (default: print only)")
     p.add_argument("--wandb", action="store_true", help="with --write: also log the table to the sweep's W&B "
-                                                        "summary run (honours WANDB_MODE)")
-    p.add_argument("--wandb-project", default=None, help="default: the sweep's logger.project, else kbr")
+                                                        "summary run (honours WANDB_MODE) (default: off)")
+    p.add_argument("--wandb-project", default=None, help="with --wandb: the W&B project (default: the sweep's logger.project, else kbr)")
     p.add_argument("--slurm-after", metavar="auto|JOBID[,JOBID]",
                    help="submit `kbr-aggregate ROOT --write` as a SLURM job that starts when these jobs "
-                        "end (afterany); 'auto': the ids submitit recorded under ROOT/.submitit")
+                        "end (afterany); 'auto': the ids submitit recorded under ROOT/.submitit (default: off)")
     p.add_argument("--sbatch-arg", action="append", default=[], metavar="ARG",
-                   help="extra sbatch argument for --slurm-after (repeatable), e.g. --sbatch-arg=--partition=cpu")
-    p.add_argument("--dry-run", action="store_true", help="with --slurm-after: print the sbatch command only")
+                   help="extra sbatch argument for --slurm-after (repeatable), e.g. --sbatch-arg=--partition=cpu "
+                        "(default: none)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="with --slurm-after: print the sbatch command only (default: submit it)")
     return p
 
 

@@ -75,7 +75,8 @@ def prepare_slowtv(root: Path, out: Path, shape: tuple[int, int] | None = None, 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="kbr-prepare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="kbr-prepare", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="Each option, with its default: kbr-prepare slowtv --help")
     sub = p.add_subparsers(dest="dataset", required=True)
     s = sub.add_parser("slowtv", help="SlowTV root (kbr-slowtv build) -> JPEG frames",
                        description="Convert <root>/<seq>/*.png to <out>/<seq>/*.jpg, copying splits/, "

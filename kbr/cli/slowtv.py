@@ -9,7 +9,8 @@ from kbr.slowtv.builder import BuildConfig, build
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="kbr-slowtv", description=__doc__)
+    p = argparse.ArgumentParser(prog="kbr-slowtv", description=__doc__,
+                                epilog="Each option, with its default: kbr-slowtv build --help")
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser(
         "build", help="videos -> frames, intrinsics.txt, splits (restartable)",
