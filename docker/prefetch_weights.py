@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+from kbr.config import CONFIG_DIR as CONF_DIR   # the configs the installed package composes
 
 
 def pretrained_encoders(model_yaml: Path) -> list[str]:

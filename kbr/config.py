@@ -1,13 +1,14 @@
 """Hydra/OmegaConf helpers shared by the entry points."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
-# conf/ lives at the repository root; an installed (non-editable) package ships a copy in kbr/conf.
-_REPO_CONF = Path(__file__).resolve().parent.parent / "conf"
-CONFIG_DIR = _REPO_CONF if _REPO_CONF.is_dir() else Path(__file__).resolve().parent / "conf"
+# The configs are package data (kbr/conf, also reached as the repository's top-level conf/ link), so
+# that a wheel carries them and every install composes the same files.
+CONFIG_DIR = Path(__file__).resolve().parent / "conf"
 
 
 def register_resolvers() -> None:
@@ -25,9 +26,34 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("kbr.slurm_gpus", slurm_gpus)
     if not OmegaConf.has_resolver("kbr.slurm_tasks"):
         OmegaConf.register_new_resolver("kbr.slurm_tasks", slurm_tasks)
+    if not OmegaConf.has_resolver("kbr.smoke"):
+        OmegaConf.register_new_resolver("kbr.smoke", lambda data: str(data) if smoke_enabled() else "off")
+    if not OmegaConf.has_resolver("kbr.smoke_accelerator"):
+        OmegaConf.register_new_resolver("kbr.smoke_accelerator", smoke_accelerator)
+    if not OmegaConf.has_resolver("kbr.cwd"):
+        OmegaConf.register_new_resolver("kbr.cwd", lambda: os.getcwd())
     if not OmegaConf.has_resolver("kbr.package_dir"):
         # The folder of the kbr package (kbr/allocator.sh for the launcher's setup lines).
         OmegaConf.register_new_resolver("kbr.package_dir", lambda: str(Path(__file__).resolve().parent))
+
+
+SMOKE_ENV = "KBR_SMOKE"
+
+
+def smoke_enabled() -> bool:
+    """``KBR_SMOKE=1``: every budget shrinks (conf/smoke/), to check the whole pipeline in a minute."""
+    value = os.environ.get(SMOKE_ENV, "").strip().lower()
+    if value in ("", "0", "false", "no", "off"):
+        return False
+    if value in ("1", "true", "yes", "on"):
+        return True
+    raise ValueError(f"{SMOKE_ENV}={os.environ[SMOKE_ENV]!r}: expected 1 (shrink every budget for a smoke run) or 0")
+
+
+def smoke_accelerator() -> str:
+    import torch
+
+    return "gpu" if torch.cuda.is_available() else "cpu"
 
 
 def slurm_tasks(devices) -> int:

@@ -147,8 +147,18 @@ def ensure_synthetic_dataset(root: str | Path, cfg: SyntheticConfig | None = Non
 
     ``params`` are SyntheticConfig fields (as given by the Hydra config).
     """
+    from kbr.io import file_lock
+
     cfg = cfg or SyntheticConfig(**params)
     root = Path(root)
+    if (root / "meta.yaml").is_file():   # rendered: no lock needed (the folder may be read-only)
+        return _ensure(root, cfg)
+    # Concurrent first runs (a SLURM array, DDP ranks) wait for one render instead of racing it.
+    with file_lock(root):
+        return _ensure(root, cfg)
+
+
+def _ensure(root: Path, cfg: SyntheticConfig) -> Path:
     meta = root / "meta.yaml"
     if meta.is_file():
         have = yaml.safe_load(meta.read_text())

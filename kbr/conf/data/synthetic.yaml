@@ -25,7 +25,7 @@ dataset:
   max_offset: {natural: 5, driving: 1}   # hand-held video: wide gaps; automotive: +-1
   convention: ${recipe}
   name: synthetic
-root: ${paths.data_dir}/synthetic_v7
+root: ${paths.data_dir}/synthetic_v${data.prepare.version}
 ref_shape: [96, 160]    # AR-Aug target pixel count
 batch_size: 8
 num_workers: 1
