@@ -3,7 +3,13 @@
 #   docker build -f docker/Dockerfile -t kbr .            # from the repository root
 #
 # Needs BuildKit (the default builder since Docker 23; DOCKER_BUILDKIT=1 before that): it reads
-# docker/Dockerfile.dockerignore and supports COPY --chmod. Usage, Apptainer and SLURM: docker/README.md.
+# docker/Dockerfile.dockerignore and supports COPY --chmod and RUN --mount. Usage, Apptainer and
+# SLURM: docker/README.md.
+#
+# Three stages on one base image: `base` (system, user, venv with the dependencies), `wheel` (builds
+# the kbr wheel from pyproject.toml, README.md and kbr/, offline, with the venv's setuptools) and the
+# image, which installs that wheel into /opt/venv: kbr, its configs (kbr/conf), split files and
+# reference results live in site-packages as for any `pip install`, not in an editable checkout.
 #
 # Base image and wheel variant (change them together; the tests check that they agree):
 # PyTorch 2.14 is built for CUDA 12.6, 13.0 and 13.2. The PyPI wheel is the CUDA 13.0 build, which
@@ -16,8 +22,10 @@
 # The `base` flavour is enough: the torch wheels bring their own cuBLAS/cuDNN/NCCL as pip packages,
 # the `runtime`/`cudnn` flavours would only add a second copy of them. Ubuntu 24.04 provides
 # Python 3.12 (tomllib, used below).
+#
+# Build args are declared here, before the first FROM, with their defaults; each stage that uses one
+# names it again (ARG NAME, no value), which takes this default or the --build-arg value.
 ARG CUDA_IMAGE=nvidia/cuda:12.6.3-base-ubuntu24.04
-FROM ${CUDA_IMAGE}
 
 # torch is capped at <= 2.14.1 by pyproject.toml; torchvision 0.29.1 is the release paired with it.
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cu126
@@ -32,6 +40,15 @@ ARG EXTRAS=""
 # side of training steps (docker/README.md, Allocator); the image carries only the library it names.
 ARG ALLOCATOR=tcmalloc
 ARG KBR_UID=1000
+
+# --------------------------------------------------------------------------- base: system, user, dependencies
+FROM ${CUDA_IMAGE} AS base
+ARG TORCH_INDEX
+ARG TORCH_VERSION
+ARG TORCHVISION_VERSION
+ARG EXTRAS
+ARG ALLOCATOR
+ARG KBR_UID
 ARG DEBIAN_FRONTEND=noninteractive
 
 ENV PYTHONUNBUFFERED=1 \
@@ -60,7 +77,8 @@ RUN if id -u ubuntu >/dev/null 2>&1; then userdel --remove ubuntu 2>/dev/null ||
     && chown "${KBR_UID}:${KBR_UID}" /data /runs /cache
 
 # Dependency layers, before any code: torch first (the largest, changes least), then the rest of
-# pyproject.toml's dependencies with torch/torchvision held at the versions above.
+# pyproject.toml's dependencies with torch/torchvision held at the versions above, and its
+# build-system requirements (setuptools: the wheel stage builds without a download).
 RUN pip install --index-url "${TORCH_INDEX}" "torch==${TORCH_VERSION}" "torchvision==${TORCHVISION_VERSION}"
 COPY pyproject.toml /opt/kbr/pyproject.toml
 COPY docker/pyproject_deps.py /opt/kbr/docker/pyproject_deps.py
@@ -69,17 +87,42 @@ RUN python /opt/kbr/docker/pyproject_deps.py /opt/kbr/pyproject.toml "${EXTRAS}"
     && pip install -r /tmp/requirements.txt -c /tmp/constraints.txt \
     && rm /tmp/requirements.txt /tmp/constraints.txt
 
-# The code. Editable install: conf/ stays next to the package (kbr.config reads <repo>/conf) and the
-# kbr-* commands are on PATH.
-COPY README.md train.py /opt/kbr/
-COPY kbr /opt/kbr/kbr
-COPY conf /opt/kbr/conf
+# --------------------------------------------------------------------------- wheel: build the package
+# Everything the build reads (no setup.py/setup.cfg/MANIFEST.in): pyproject.toml (package data:
+# kbr/conf/**/*.yaml, split files, reference results, allocator.sh), README.md (the long
+# description) and kbr/. Not the top-level conf/: it is a link to kbr/conf, and COPY would copy the
+# link. The in-tree build/ stays in this stage.
+FROM base AS wheel
+COPY pyproject.toml README.md /src/
+COPY kbr /src/kbr
+RUN pip wheel --no-deps --no-build-isolation --no-index -w /dist /src
+
+# --------------------------------------------------------------------------- the image
+FROM base
+ARG ALLOCATOR
+ARG KBR_UID
+
+# The package: the wheel of the `wheel` stage, mounted for this step only (no copy of it stays in a
+# layer), installed without dependencies (they are in the layers above) and byte-compiled by pip.
+# Then /opt/kbr gets the checkout's two links into the package: docker/allocator.sh (what the entry
+# point sources) and conf (the checkout's top-level conf/, which benchmarks/ read); and the installed
+# configs must compose.
+RUN --mount=type=bind,from=wheel,source=/dist,target=/tmp/dist \
+    pip install --no-deps --no-index --compile /tmp/dist/kbr-*.whl \
+    && pkg=$(cd / && python -c "import kbr, os; print(os.path.dirname(kbr.__file__))") \
+    && case "$pkg" in /opt/venv/*) ;; *) echo "kbr imports from $pkg, not from /opt/venv" >&2; exit 1 ;; esac \
+    && test -f "$pkg/allocator.sh" && test -f "$pkg/conf/train.yaml" \
+    && ln -s "$pkg/allocator.sh" /opt/kbr/docker/allocator.sh \
+    && ln -s "$pkg/conf" /opt/kbr/conf \
+    && (cd / && kbr-train --cfg job > /dev/null)
+
+# Scripts that run from /opt/kbr, importing kbr from the wheel: train.py (the entry point's default
+# command, the sweeps' program), sweeps/, benchmarks/, the docker/ helpers.
+COPY train.py /opt/kbr/
 COPY sweeps /opt/kbr/sweeps
 COPY benchmarks /opt/kbr/benchmarks
 COPY docker/prefetch_weights.py /opt/kbr/docker/prefetch_weights.py
 COPY --chmod=0755 docker/entrypoint.sh /opt/kbr/docker/entrypoint.sh
-RUN pip install --no-deps --no-build-isolation -e /opt/kbr \
-    && python -m compileall -q /opt/kbr/kbr /opt/kbr/train.py
 
 # Mounts: datasets, runs (results, checkpoints, offline W&B), caches (pretrained weights, W&B).
 ENV KBR_DATA_DIR=/data \

@@ -13,10 +13,19 @@ set -eu
 
 warn() { echo "kbr entrypoint: $*" >&2; }
 
-root=$(CDPATH='' cd -- "$(dirname -- "$0")/.." && pwd)   # /opt/kbr in the image
+here=$(CDPATH='' cd -- "$(dirname -- "$0")" && pwd)   # /opt/kbr/docker in the image
+root=$(dirname -- "$here")                            # /opt/kbr: train.py, sweeps/, benchmarks/
 
 # One allocator switch for the image and the SLURM launcher (kbr/allocator.sh): a typo stops here.
-. "$root/kbr/allocator.sh"
+# The image installs kbr from its wheel (site-packages, no kbr/ under /opt/kbr) and links the
+# installed package's allocator.sh next to this script; in a checkout it is the package's own file.
+allocator=$here/allocator.sh
+[ -f "$allocator" ] || allocator=$root/kbr/allocator.sh
+if [ ! -f "$allocator" ]; then
+    warn "no allocator.sh: neither $here/allocator.sh (the image's link into the installed package) nor $root/kbr/allocator.sh"
+    exit 2
+fi
+. "$allocator"
 
 # The image's virtual environment first, whatever PATH the container runtime passed in.
 if [ -n "${KBR_VENV:-}" ] && [ -d "$KBR_VENV/bin" ]; then

@@ -90,3 +90,44 @@ def compose_config(overrides: list[str] | tuple[str, ...] = (), output_dir: str 
         cfg.hydra.runtime.cwd = str(Path.cwd())
     HydraConfig.instance().set_config(cfg)
     return cfg
+
+
+# Config groups a command line may select (kbr-train); hydra/ and eval/ are checked by Hydra itself.
+_CHECKED_GROUPS_SKIP = {"hydra", "eval", "smoke"}
+_SWEEP_FUNCTIONS = ("choice(", "range(", "interval(", "glob(", "sort(", "shuffle(", "tag(")
+
+
+def config_group_error(argv: list[str], config_dir: Path = CONFIG_DIR) -> str | None:
+    """One line naming a config-group choice on the command line that has no file (``preset=papr``,
+    ``+experiment=ablate_nope``) and the options there are, or None. Hydra's own message for this
+    is a multi-line traceback report with exit code 1."""
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        group = key.lstrip("+~")
+        if not sep or arg.startswith("-") or group in _CHECKED_GROUPS_SKIP or not (config_dir / group).is_dir():
+            continue
+        if value.startswith(_SWEEP_FUNCTIONS) or value in ("", "null"):
+            continue
+        options = sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
+        for choice in value.split(","):
+            if choice.strip() not in options:
+                return (f"{group}={choice.strip()}: no such {group} (no {group}/{choice.strip()}.yaml in {config_dir}); "
+                        f"expected one of: {', '.join(options)}")
+    return None
+
+
+def path_env_error() -> str | None:
+    """KBR_LOG_DIR / KBR_DATA_DIR that cannot be the folder they name (a file, or not writable)."""
+    from kbr.io import is_writable_dir
+
+    for name, what in (("KBR_LOG_DIR", "runs and sweeps"), ("KBR_DATA_DIR", "datasets")):
+        value = os.environ.get(name)
+        if not value:
+            continue
+        p = Path(value)
+        if p.exists() and not p.is_dir():
+            return f"{name}={value} is a file; expected a folder for {what} (it is created when missing)"
+        if name == "KBR_LOG_DIR" and not is_writable_dir(p):
+            return f"{name}={value} is not writable; expected a folder this user can write {what} to"
+    return None
+

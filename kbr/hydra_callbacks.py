@@ -160,7 +160,16 @@ class RecordSweptKeys(Callback):
     resume the first one's finished checkpoint."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        import sys
+
+        from kbr.io import is_writable_dir
+
         root = Path(config.hydra.sweep.dir)
+        if (root.exists() and not root.is_dir()) or not is_writable_dir(root):
+            # The first thing a multirun writes: stop before any job starts, with one line.
+            print(f"kbr-train: error: sweep folder {root} is not a writable folder (hydra.sweep.dir, "
+                  "from KBR_LOG_DIR or outputs/); expected one this user can create and write to", file=sys.stderr)
+            raise SystemExit(2)
         keys = swept_keys(OmegaConf.to_container(config.hydra.overrides.task))
         atomic_write(root / SWEPT_KEYS_FILE, yaml.safe_dump(sorted(set(keys))))
 

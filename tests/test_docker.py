@@ -1,8 +1,10 @@
 """The GPU image (docker/): Dockerfile structure, entry point, build-context filter, SLURM script.
 
 No container engine is needed: the Dockerfile is parsed into instructions and checked for what the
-cluster relies on (build args, layer order, non-root user, absolute exec-form entry point, caches
-on volumes); the entry point runs here with a stand-in `python` that prints what it was given.
+cluster relies on (build args and their stage scope, layer order, the package installed from its
+wheel, non-root user, absolute exec-form entry point, caches on volumes); the entry point runs here
+with a stand-in `python` that prints what it was given, from the checkout and from a copy laid out
+as in the image. That the wheel itself carries the configs and runs: tests/test_wheel.py.
 """
 from __future__ import annotations
 
@@ -82,6 +84,37 @@ def copy_parts(args: str) -> tuple[list[str], list[str], str]:
     return flags, paths[:-1], paths[-1]
 
 
+def run_parts(args: str) -> tuple[list[str], str]:
+    """(flags, shell command) of a RUN: BuildKit's leading --mount=..., --network=... flags apart."""
+    flags = []
+    rest = args
+    while m := re.match(r"(--[a-z-]+=\S+)\s+", rest):
+        flags.append(m.group(1))
+        rest = rest[m.end():]
+    return flags, rest
+
+
+@dataclass
+class Stage:
+    name: str | None     # FROM ... AS name
+    base: str            # what it starts from: an image or an earlier stage's name
+    instrs: list[Instr]  # its instructions after FROM
+    start: int           # index of its FROM in the parsed list
+
+
+def stages(df: list[Instr]) -> list[Stage]:
+    out: list[Stage] = []
+    for n, ins in enumerate(df):
+        if ins.cmd == "FROM":
+            words = ins.args.split()
+            words = [w for w in words if not w.startswith("--")]          # --platform=...
+            name = words[2] if len(words) >= 3 and words[1].upper() == "AS" else None
+            out.append(Stage(name, words[0], [], n))
+        elif out:
+            out[-1].instrs.append(ins)
+    return out
+
+
 @pytest.fixture(scope="module")
 def df() -> list[Instr]:
     return parse_dockerfile(DOCKERFILE.read_text())
@@ -124,14 +157,21 @@ def test_parser_joins_continuations_and_skips_comments():
     assert [(i.cmd, i.args) for i in got] == [("FROM", "x"), ("RUN", "a && b && c"), ("ENV", 'A=1 B="x y"')]
     assert env_pairs(got[2].args) == {"A": "1", "B": "x y"}
     assert copy_parts("--chmod=0755 a b /dst/") == (["--chmod=0755"], ["a", "b"], "/dst/")
+    assert run_parts("--mount=type=bind,from=w,source=/d,target=/t pip install /t/x.whl") == \
+        (["--mount=type=bind,from=w,source=/d,target=/t"], "pip install /t/x.whl")
+    got = stages(parse_dockerfile("ARG I=x\nFROM ${I} AS base\nRUN a\nFROM base AS w\nRUN b\nFROM base\nRUN c\n"))
+    assert [(st.name, st.base, [i.args for i in st.instrs]) for st in got] == \
+        [("base", "${I}", ["a"]), ("w", "base", ["b"]), (None, "base", ["c"])]
 
 
 # --------------------------------------------------------------------------- base image, wheels
 def test_base_image_and_torch_wheel_variant_are_build_args_that_agree(df):
     froms = [i for i in df if i.cmd == "FROM"]
-    assert len(froms) == 1, "one stage expected"
     i_from = df.index(froms[0])
     assert froms[0].args.split()[0] in ("${CUDA_IMAGE}", "$CUDA_IMAGE"), "FROM must use the CUDA_IMAGE build arg"
+    for st in stages(df)[1:]:       # one base image: every later stage starts from an earlier one
+        assert st.base in {s.name for s in stages(df) if s.start < st.start}, \
+            f"stage '{st.name}' starts from '{st.base}', not from an earlier stage of the CUDA base"
     assert any(i.cmd == "ARG" and i.args.startswith("CUDA_IMAGE=") for i in df[:i_from]), \
         "ARG CUDA_IMAGE must be declared before FROM to be usable there"
     base = arg_default(df, "CUDA_IMAGE")
@@ -183,6 +223,46 @@ def test_dependencies_are_installed_before_the_code_is_copied(df):
         "the package itself is installed after the code copy, without dependencies"
 
 
+def test_the_image_installs_the_built_wheel_not_a_checkout(df):
+    runs = [i for i in df if i.cmd == "RUN"]
+    for i in runs:
+        assert not re.search(r"pip\s+install\b[^&|;]*\s(-e|--editable)\b", i.args), \
+            f"line {i.line}: no editable install, the image installs the wheel"
+    all_stages = stages(df)
+    builders = [st for st in all_stages
+                if any(i.cmd == "RUN" and re.search(r"\bpip\s+wheel\b", i.args) for i in st.instrs)]
+    assert len(builders) == 1, "one stage builds the wheel (pip wheel)"
+    build = builders[0]
+    assert build.name and build is not all_stages[-1], "the wheel is built in a stage of its own"
+    cmd = next(i.args for i in build.instrs if i.cmd == "RUN" and "pip wheel" in i.args)
+    for flag in ("--no-deps", "--no-build-isolation", "--no-index"):
+        assert flag in cmd, f"pip wheel {flag}: offline, with the dependency layers' setuptools"
+    wheel_dir = re.search(r"(?:-w|--wheel-dir)[ =](\S+)", cmd).group(1)
+    copied = {src for i in build.instrs if i.cmd == "COPY" for src in copy_parts(i.args)[1]}
+    assert {"pyproject.toml", "README.md", "kbr"} <= copied, f"the build reads pyproject.toml, README.md, kbr/: {copied}"
+    assert "conf" not in copied, "conf/ is a link to kbr/conf: COPY would copy the link"
+    for extra in ("setup.py", "setup.cfg", "MANIFEST.in"):
+        assert not (REPO / extra).exists(), f"the build also reads {extra}: copy it in the wheel stage"
+    final = all_stages[-1]
+    installs = [i for i in final.instrs if i.cmd == "RUN" and re.search(r"pip\s+install\b[^&]*\.whl", i.args)]
+    assert installs, "the image's stage installs the wheel (pip install ... .whl)"
+    flags, command = run_parts(installs[0].args)
+    mount = next((dict(kv.split("=", 1) for kv in f[len("--mount="):].split(",")) for f in flags
+                  if f.startswith("--mount=")), {})
+    assert mount.get("from") == build.name and mount.get("source", "").rstrip("/") == wheel_dir.rstrip("/"), \
+        f"the wheel comes from stage '{build.name}' ({wheel_dir}), mounted: {mount}"
+    assert mount.get("target") and f"{mount['target'].rstrip('/')}/" in command
+    assert re.search(r"pip\s+install\s[^&]*--no-deps", command) and "--no-index" in command
+    for i in final.instrs:
+        if i.cmd in ("COPY", "ADD"):
+            srcs = copy_parts(i.args)[1]
+            assert not {"kbr", "conf", "kbr/", "conf/"} & set(srcs), \
+                f"line {i.line}: the package comes only from the wheel, not a copy of the sources"
+    # The entry point sources the installed package's allocator.sh through the link next to it.
+    assert re.search(r'ln -s "?\$\{?pkg\}?/allocator\.sh"? /opt/kbr/docker/allocator\.sh', command)
+    assert re.search(r"\bkbr-train --cfg job\b", command), "the installed configs compose at build time"
+
+
 def test_copy_sources_exist(df):
     for ins in df:
         if ins.cmd in ("COPY", "ADD"):
@@ -193,8 +273,37 @@ def test_copy_sources_exist(df):
 def test_every_run_is_valid_sh(df):
     for ins in df:
         if ins.cmd == "RUN":
-            r = subprocess.run(["sh", "-n", "-c", ins.args], capture_output=True, text=True)
+            flags, command = run_parts(ins.args)
+            assert all(f.startswith(("--mount=", "--network=", "--security=")) for f in flags), flags
+            r = subprocess.run(["sh", "-n", "-c", command], capture_output=True, text=True)
             assert r.returncode == 0, f"line {ins.line}: {r.stderr}"
+
+
+def test_build_args_are_declared_in_every_stage_that_uses_them(df):
+    """An ARG's scope ends with its stage: a stage that uses a build arg names it again (ARG X,
+    which takes the default declared before the first FROM), or ${X} is empty there."""
+    i_first = index(df, lambda i: i.cmd == "FROM", "FROM")
+    global_args = {i.args.partition("=")[0].strip() for i in df[:i_first] if i.cmd == "ARG"}
+    assert {"CUDA_IMAGE", "TORCH_INDEX", "ALLOCATOR", "KBR_UID"} <= global_args, \
+        "the build args and their defaults are declared before the first FROM"
+    for i in df[:i_first]:
+        assert i.cmd == "ARG", f"line {i.line}: only ARG may come before the first FROM"
+    env_of: dict[str, set[str]] = {}
+    for st in stages(df):
+        declared = {i.args.partition("=")[0].strip() for i in st.instrs if i.cmd == "ARG"}
+        env = set(env_of.get(st.base, set()))
+        for i in st.instrs:
+            if i.cmd == "ENV":
+                env |= set(env_pairs(i.args))
+            if i.cmd in ("ARG", "ENV"):
+                text = i.args.partition("=")[2] if i.cmd == "ARG" else " ".join(env_pairs(i.args).values())
+            else:
+                text = i.args
+            for var in global_args:
+                if uses(text, var):
+                    assert var in declared or var in env, \
+                        f"line {i.line}: stage '{st.name}' uses ${{{var}}} without ARG {var} in the stage"
+        env_of[st.name] = env
 
 
 # --------------------------------------------------------------------------- user, entry point
@@ -314,10 +423,10 @@ def sandbox(tmp_path):
     lib.write_bytes(b"")                       # only its existence matters to the entry point
     (tmp_path / "libtcmalloc_minimal.so.4").write_bytes(b"")
 
-    def run(*args, **env):
+    def run(*args, _entry=ENTRYPOINT, **env):
         base = {"PATH": f"{bin_dir}:/usr/bin:/bin", "HOME": str(tmp_path), "LANG": "C"}
         base.update({k: str(v) for k, v in env.items() if v is not None})
-        r = subprocess.run([str(ENTRYPOINT), *args], env=base, capture_output=True, text=True, timeout=10)
+        r = subprocess.run([str(_entry), *args], env=base, capture_output=True, text=True, timeout=10)
         lines = r.stdout.splitlines()
         who = next((ln[4:] for ln in lines if ln.startswith("WHO=")), None)
         preload = next((ln[8:] for ln in lines if ln.startswith("PRELOAD=")), None)
@@ -337,6 +446,30 @@ def test_entrypoint_passes_every_argument_to_train_py(sandbox):
     assert preload == "<unset>"
     rc, who, _, argv, _ = sandbox()                       # no args, no KBR_ALLOCATOR: plain train.py
     assert rc == 0 and who == "python" and len(argv) == 1 and argv[0].endswith("train.py")
+
+
+def test_entrypoint_in_the_image_layout_sources_the_installed_allocator(sandbox):
+    """As docker/Dockerfile lays it out: /opt/kbr holds train.py and docker/, no kbr/ (the package is
+    in site-packages, from the wheel), and docker/allocator.sh links to the installed package's file."""
+    opt = sandbox.tmp / "opt" / "kbr"
+    pkg = sandbox.tmp / "venv" / "lib" / "python3" / "site-packages" / "kbr"
+    (opt / "docker").mkdir(parents=True)
+    pkg.mkdir(parents=True)
+    shutil.copy2(REPO / "kbr" / "allocator.sh", pkg / "allocator.sh")
+    entry = opt / "docker" / "entrypoint.sh"
+    shutil.copy2(ENTRYPOINT, entry)
+    entry.chmod(0o755)
+    (opt / "train.py").write_text("")
+    (opt / "docker" / "allocator.sh").symlink_to(pkg / "allocator.sh")
+    lib = str(sandbox.lib)
+    rc, who, preload, argv, err = sandbox("seed=1", _entry=entry, KBR_ALLOCATOR="jemalloc", KBR_ALLOCATOR_LIB=lib)
+    assert (rc, who, preload) == (0, "python", lib), err
+    assert argv == [str(opt / "train.py"), "seed=1"]
+    rc, who, _, _, err = sandbox("seed=1", _entry=entry, KBR_ALLOCATOR="tcmallocc")
+    assert rc != 0 and who is None and "KBR_ALLOCATOR" in err, "the installed allocator.sh ran"
+    (opt / "docker" / "allocator.sh").unlink()
+    rc, who, _, _, err = sandbox("seed=1", _entry=entry)
+    assert rc == 2 and who is None and "allocator.sh" in err, "no allocator.sh: a clear error, nothing started"
 
 
 def test_entrypoint_runs_a_command_given_first(sandbox):

@@ -1,7 +1,10 @@
 """`kbr-train` / `python train.py`: Hydra-composed training, then evaluation on the test split."""
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import sys
 from pathlib import Path
 
 import hydra
@@ -172,9 +175,48 @@ def format_results(results: dict, name: str) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def ddp_children_run_this_job():
+    """Inside a multirun job, make Lightning's DDP launcher start this job's other ranks, not the sweep.
+
+    Lightning starts ranks 1..N-1 as ``sys.argv`` plus ``hydra.run.dir=<HydraConfig run.dir>``: in a
+    multirun that argv holds ``-m`` and every sweep value, so each child would launch the whole
+    sweep again, into new folders. During the job, the argv becomes this job's own overrides (one
+    value per key, no ``-m``) and run.dir its output folder: the children join it as single runs
+    (no sweep callbacks, no .hydra/ rewrite) and write nothing elsewhere.
+    """
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict, read_write
+
+    from kbr.tracking import is_multirun
+
+    if not HydraConfig.initialized() or not is_multirun(HydraConfig.get().mode):
+        yield
+        return
+    hc = HydraConfig.get()
+    argv, environ = list(sys.argv), dict(os.environ)
+    sys.argv = [argv[0], *hc.overrides.task]
+    with read_write(hc), open_dict(hc):   # the next job sets a fresh HydraConfig
+        hc.run.dir = hc.runtime.output_dir
+    try:
+        yield
+    finally:
+        sys.argv = argv
+        # The next job of this process starts its own ranks: close this job's process group and
+        # forget the rendezvous variables (MASTER_PORT, WORLD_SIZE, ...) Lightning set for it.
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            dist.destroy_process_group()
+        for key in set(os.environ) - set(environ):
+            del os.environ[key]
+        os.environ.update(environ)
+
+
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
 def hydra_main(cfg: DictConfig) -> None:
-    run(cfg)
+    with ddp_children_run_this_job():
+        run(cfg)
 
 
 def missing_launcher_plugin(argv: list[str]) -> str | None:
@@ -190,11 +232,20 @@ def missing_launcher_plugin(argv: list[str]) -> str | None:
     return None
 
 
-def main() -> None:
-    import sys
+def command_line_error(argv: list[str]) -> str | None:
+    """What is wrong with the command line or the environment before anything runs or is written."""
+    from kbr.config import config_group_error, path_env_error, smoke_enabled
 
-    if msg := missing_launcher_plugin(sys.argv[1:]):
-        print(msg, file=sys.stderr)
+    try:
+        smoke_enabled()
+    except ValueError as e:
+        return str(e)
+    return missing_launcher_plugin(argv) or config_group_error(argv) or path_env_error()
+
+
+def main() -> None:
+    if msg := command_line_error(sys.argv[1:]):
+        print(msg if msg.startswith("kbr-train:") else f"kbr-train: error: {msg}", file=sys.stderr)
         raise SystemExit(2)
     hydra_main()
 
