@@ -211,8 +211,11 @@ def test_slurm_after_finds_submitit_ids_and_builds_sbatch(tmp_path, capsys):
     got, out = submit_after_sweep(root, "auto", runner=slurm)
     assert [c[0] for c in calls] == ["squeue", "squeue", "sbatch"] and calls[-1] == got
     assert out == "5001" and "--dependency=afterany:4242" in got
-    with pytest.raises(FileNotFoundError, match="pending or running any more"):
-        submit_after_sweep(root, "auto", runner=lambda c, **k: Reply("", 1))
+    # Every job has ended: the rebuild is still submitted, waiting for nothing.
+    got, out = submit_after_sweep(root, "auto", runner=lambda c, **k: Reply("", 1) if c[0] == "squeue" else Reply("5002\n"))
+    assert out == "5002" and got[0] == "sbatch" and not any(a.startswith("--dependency") for a in got)
+    with pytest.raises(ValueError, match="no SLURM job ids"):
+        submit_after_sweep(root, [" "], runner=slurm)
 
     assert aggregate_main([str(root), "--slurm-after", "auto", "--dry-run", "--sbatch-arg=--account=lab"]) == 0
     printed = capsys.readouterr().out

@@ -12,7 +12,7 @@ immediate submodule ``kbr.X`` the installed copy lacks: a module left out of the
 served silently from the source tree. (A ``venv --system-site-packages`` processes those ``.pth``
 files too; ``python -I``/``-S`` can't be passed to the console scripts.) So the commands run on the
 Python of a bare venv (no system site-packages, no pip) whose one ``.pth`` file names the
-folders of the test interpreter's ``sys.path`` outside the repository: the dependencies are
+folders of the test interpreter's ``sys.path``, less the checkout's own: the dependencies are
 importable as they are here, but a ``.pth`` line that is a path only adds that folder, it does
 not process the ``.pth`` files in it, so no editable finder is ever installed. pip, run on that
 venv's Python, writes console scripts whose shebang is that Python.
@@ -70,6 +70,15 @@ def _inside(path: Path, folder: Path) -> bool:
         return True
     except ValueError:
         return False
+
+
+def _source_entry(entry: str) -> bool:
+    """A sys.path entry of the checkout (the repository, tests/, ...), not of an environment: a venv
+    inside the repository (.venv/lib/.../site-packages) holds dependencies and stays."""
+    p = Path(entry)
+    if (p / "kbr").resolve() == PKG.resolve():
+        return True
+    return _inside(p, REPO) and not {"site-packages", "dist-packages"} & set(p.parts)
 
 
 def _files(root: Path) -> set[str]:
@@ -171,7 +180,7 @@ def install(tmp_path_factory, request) -> Install:
     python = venv / "bin" / "python"
     purelib = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                              capture_output=True, text=True, check=True).stdout.strip()
-    deps = [p for p in dict.fromkeys(sys.path) if p and Path(p).is_dir() and not _inside(Path(p), REPO)]
+    deps = [p for p in dict.fromkeys(sys.path) if p and Path(p).is_dir() and not _source_entry(p)]
     Path(purelib, "_kbr_test_deps.pth").write_text("".join(f"{p}\n" for p in deps))
     site = root / "site"
     r = subprocess.run([str(python), "-m", "pip", "install", *PIP_QUIET, "--no-deps", "--target", str(site),
@@ -194,8 +203,8 @@ def install(tmp_path_factory, request) -> Install:
 def test_wheel_carries_every_module_and_all_package_data(install):
     names = set(zipfile.ZipFile(install.wheel).namelist())
     tops = {n.split("/")[0] for n in names}
-    assert tops == {"kbr", next(t for t in tops if re.fullmatch(r"kbr-[^/]+\.dist-info", t))}, \
-        f"the wheel holds only the kbr package and its metadata, not {sorted(tops)}"
+    assert {t for t in tops if not re.fullmatch(r"kbr-[^/]+\.dist-info", t)} == {"kbr"} and len(tops) == 2, \
+        f"the wheel holds the kbr package and its metadata only, not {sorted(tops)}"
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
     for folder in DATA_DIRS:
         want = _files(PKG / folder)
@@ -213,7 +222,7 @@ def test_wheel_carries_every_module_and_all_package_data(install):
 def test_installed_copy_is_the_one_imported(install):
     script = install.site / "bin" / "kbr-train"
     assert script.is_file()
-    assert script.read_text().splitlines()[0] == f"#!{install.python}", "console scripts run the bare venv"
+    assert str(install.python) in "\n".join(script.read_text().splitlines()[:3]), "console scripts run the bare venv"
     assert shutil.which("kbr-train", path=install.env["PATH"]) == str(script)
     code = ("import json, sys, kbr, kbr.config as c; "
             "print(json.dumps({'kbr': kbr.__file__, 'conf': str(c.CONFIG_DIR), "
@@ -225,7 +234,8 @@ def test_installed_copy_is_the_one_imported(install):
     assert Path(got["conf"]).resolve() == (install.site / "kbr" / "conf").resolve()
     assert not [f for f in got["finders"] if "editable" in f.lower()], \
         f"the editable install's finder is active and could serve modules from the source tree: {got['finders']}"
-    assert not [p for p in got["path"] if p and _inside(Path(p), REPO)], "the source tree is on sys.path"
+    assert not [p for p in got["path"] if p and (Path(cwd, p) / "kbr").resolve() == PKG.resolve()], \
+        "the source tree is on sys.path"
 
 
 # --------------------------------------------------------------------------- the commands
@@ -234,7 +244,8 @@ def test_train_composes_the_installed_configs(install):
     # --resolve as well: the paths must default to the working directory (no KBR_DATA_DIR/KBR_LOG_DIR).
     cfg = yaml.safe_load(_check(install.run("kbr-train", "--cfg", "job", "--resolve", cwd=cwd), "kbr-train --cfg job"))
     assert cfg["variant"] == "base" and cfg["seed"] == 42 and cfg["data"]["name"] == "synthetic"
-    assert cfg["paths"]["data_dir"] == str(cwd / "data") and cfg["paths"]["log_dir"] == str(cwd / "outputs")
+    assert Path(cfg["paths"]["data_dir"]) == cwd.resolve() / "data"
+    assert Path(cfg["paths"]["log_dir"]) == cwd.resolve() / "outputs"
 
 
 def test_train_composes_an_experiment_at_paper_scale(install):

@@ -156,15 +156,14 @@ def aggregate_command(sweep: str | Path, extra_args: list[str] | tuple[str, ...]
 def build_sbatch_command(sweep: str | Path, job_ids: list[str], extra_args: list[str] | tuple[str, ...] = (),
                          sbatch_args: list[str] | tuple[str, ...] = (), python: str | None = None) -> list[str]:
     """``sbatch --dependency=afterany:<id>:<id> ... --wrap "<python> -m kbr.cli.aggregate SWEEP --write ..."``:
-    a one-CPU job that runs when every listed job has ended, however it ended."""
+    a one-CPU job that runs when every listed job has ended, however it ended (at once without ids)."""
     ids = [str(i).strip() for i in job_ids if str(i).strip()]
-    if not ids:
-        raise ValueError("no SLURM job ids to wait for")
     bad = [i for i in ids if not re.fullmatch(r"\d+(_\d+)?", i)]
     if bad:
         raise ValueError(f"not SLURM job ids: {bad}")
     sweep = Path(sweep).resolve()
-    return ["sbatch", "--parsable", f"--dependency=afterany:{':'.join(ids)}", "--job-name=kbr-aggregate", "--ntasks=1", "--cpus-per-task=1", "--mem=4G", "--time=00:30:00",
+    after = [f"--dependency=afterany:{':'.join(ids)}"] if ids else []   # no ids: runs when SLURM starts it
+    return ["sbatch", "--parsable", *after, "--job-name=kbr-aggregate", "--ntasks=1", "--cpus-per-task=1", "--mem=4G", "--time=00:30:00",
             f"--output={sweep / 'rank_delta_%j.log'}", *sbatch_args,
             "--wrap", shlex.join(aggregate_command(sweep, extra_args, python))]
 
@@ -183,10 +182,13 @@ def submit_after_sweep(sweep: str | Path, job_ids: list[str] | str = "auto", ext
         if not dry_run:
             recorded, ids = ids, active_job_ids(ids, runner)
             if not ids:
-                raise FileNotFoundError(f"none of the sweep's SLURM jobs ({', '.join(recorded)}) is pending or "
-                                        f"running any more: run `kbr-aggregate {sweep} --write` now")
+                # Nothing left to wait for: the final rebuild still runs on the cluster, at once.
+                print(f"kbr-aggregate: every SLURM job of the sweep ({', '.join(recorded)}) has ended: "
+                      "the aggregation job waits for none", file=sys.stderr)
     else:
         ids = [i for part in ([job_ids] if isinstance(job_ids, str) else job_ids) for i in str(part).split(",")]
+        if not any(i.strip() for i in ids):
+            raise ValueError("no SLURM job ids to wait for")
     cmd = build_sbatch_command(sweep, ids, extra_args, sbatch_args, python)
     if dry_run:
         return cmd, None

@@ -165,6 +165,10 @@ Waittime=0
 SlurmdParameters=config_overrides
 NodeName=$NODE NodeAddr=127.0.0.1 NodeHostname=$NODE CPUs=$CPUS Boards=1 SocketsPerBoard=1 CoresPerSocket=$CPUS ThreadsPerCore=1 RealMemory=$REAL_MEM State=UNKNOWN
 PartitionName=debug Nodes=$NODE Default=YES MaxTime=INFINITE State=UP OverSubscribe=NO
+# The partition names the docs' commands use (hydra.launcher.partition=gpu, --partition=cpu), so that
+# they run here as typed; all three share the one node.
+PartitionName=gpu Nodes=$NODE MaxTime=INFINITE State=UP OverSubscribe=NO
+PartitionName=cpu Nodes=$NODE MaxTime=INFINITE State=UP OverSubscribe=NO
 CONF
 
 pid_alive() { [ -s "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null; }
@@ -234,4 +238,4 @@ case "$state" in
 esac
 
 t1=$(date +%s.%N)
-echo "SLURM $(sinfo -V | awk '{print $2}') up: node $NODE state=$state CPUs=$CPUS RealMemory=${REAL_MEM}MiB partition=debug (conf $CONF, logs $LOG_DIR) in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}')s"
+echo "SLURM $(sinfo -V | awk '{print $2}') up: node $NODE state=$state CPUs=$CPUS RealMemory=${REAL_MEM}MiB partitions=debug,gpu,cpu (conf $CONF, logs $LOG_DIR) in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}')s"
