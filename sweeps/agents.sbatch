@@ -1,9 +1,7 @@
 #!/bin/bash
 # One W&B agent per array task, each running exactly one run of the sweep (18 grid points).
-#   wandb sweep sweeps/leave_one_out.yaml                     # -> <entity>/kbr/<sweep_id>
-#   sbatch sweeps/agents.sbatch <entity>/kbr/<sweep_id>
-#   JOB=$(sbatch --parsable sweeps/agents.sbatch <entity>/kbr/<sweep_id>)
-#   kbr-aggregate outputs/wandb_sweeps/<sweep_id> --slurm-after "$JOB"   # table when all have ended
+# Submitted by sweeps/wandb_sweep.sh (which creates the sweep first); by hand, from the repository root:
+#   sbatch sweeps/agents.sbatch ENTITY/kbr/SWEEP_ID
 # %6: at most 6 runs at a time; edit to your share of the cluster. Resources as conf/hydra/launcher/slurm.yaml.
 # The agents talk to the W&B server (they fetch their grid point from it): the nodes need internet.
 # Without it use the Hydra launcher instead (same grid, same folders layout, same table):
@@ -17,7 +15,7 @@
 #SBATCH --cpus-per-task=8
 #SBATCH --mem=64G
 #SBATCH --time=3-00:00:00
-#SBATCH --output=kbr-agent_%A_%a.out
+#SBATCH --output=outputs/wandb_sweeps/kbr-agent_%A_%a.out
 set -euo pipefail
 
 SWEEP_ID="${1:?usage: sbatch sweeps/agents.sbatch <entity>/<project>/<sweep_id>}"
