@@ -55,9 +55,10 @@ def ensure_dataset(cache: Path) -> tuple[Path, dict]:
     """The tiny dataset, rendered with conf/data/synthetic.yaml's prepare settings and TINY on top."""
     from omegaconf import OmegaConf
 
+    from kbr.config import CONFIG_DIR
     from kbr.data.synthetic import ensure_synthetic_dataset
 
-    prepare = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "data" / "synthetic.yaml").prepare)
+    prepare = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "data" / "synthetic.yaml").prepare)
     params = {k: v for k, v in prepare.items() if not k.startswith("_") and k != "root"}
     params.update(TINY)
     root = cache / f"synthetic_tiny_v{params.get('version', 0)}"

@@ -38,6 +38,7 @@ def register_resolvers() -> None:
 
 
 SMOKE_ENV = "KBR_SMOKE"
+SMOKE_EVAL_IMAGES = 4   # images per evaluation dataset under KBR_SMOKE=1 (kbr-eval limit=)
 
 
 def smoke_enabled() -> bool:

@@ -40,12 +40,12 @@ import cv2
 import numpy as np
 
 try:
-    from eval_fixtures import _png, make_ddad, make_diode, make_syns, write_cam, write_dpt
+    from eval_fixtures import _png, make_ddad, make_diode, write_cam, write_dpt
 except ImportError:   # imported as tests.doc_fixtures, or tests/ not on sys.path
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from eval_fixtures import _png, make_ddad, make_diode, make_syns, write_cam, write_dpt
+    from eval_fixtures import _png, make_ddad, make_diode, write_cam, write_dpt
 
-VERSION = "doc_fixtures 2"
+VERSION = "doc_fixtures 3"
 SPLITS = Path(__file__).resolve().parents[1] / "kbr" / "data" / "splits"
 POOL = 10   # distinct images per stored size; frame n links to image n % POOL
 
@@ -61,6 +61,7 @@ KITTI_DATES = {
 MC_SHAPES = ((72, 128), (54, 96))      # 720p and 540p videos, scaled by 1/10
 SLOWTV_SHAPE = (72, 128)
 SLOWTV_CATEGORIES = ("Natural", "Driving", "Underwater", "Natural")
+SYNS_SHAPE = (63, 207)                 # 376 x 1242 / 6
 SINTEL_SHAPE = (44, 104)               # 436 x 1024 / 10
 TUM_SHAPE = (48, 64)                   # 480 x 640 / 10
 NYUD_SHAPE = (480, 640)                # full size: the NYU-D border crop is defined on 480 x 640
@@ -261,27 +262,32 @@ def make_slowtv(root: Path) -> None:
 
 # --- evaluation-only datasets ------------------------------------------------------------------------
 def make_syns_full(root: Path) -> None:
-    """SYNS-Patches: eval_fixtures.make_syns (val: two scenes) plus a test scene and split."""
-    make_syns(root)
-    h, w = 376, 1242
-    scene = "03"
-    rng = np.random.default_rng(3)
-    lines = []
-    for i in range(2):
-        stem = f"{i:02d}"
-        _png(root / scene / "images" / f"{stem}.png", rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
-        depth = np.full((h, w), 20.0 + i, np.float32)
-        depth[:, : w // 3] = 6.0
-        depth[:50] = np.nan if i == 0 else 0                  # sky: no return (NaN as in some patches)
-        (root / scene / "depths").mkdir(parents=True, exist_ok=True)
-        np.save(root / scene / "depths" / f"{stem}.npy", depth)
-        edge = np.zeros((h, w), np.uint8)
-        edge[50:, w // 3 - 1] = 255
-        _png(root / scene / "edges" / f"{stem}.png", edge)
-        lines.append(f"{scene} {stem}.png")
-    (root / scene / f"{scene}.txt").write_text(f"Scene {scene}\nScene Category: Industry: Warehouse\n",
-                                              encoding="latin-1")
-    (root / "splits" / "test_files.txt").write_text("\n".join(lines) + "\n")
+    """SYNS-Patches (val: two scenes, test: one), the official download's layout at 1/6 of the
+    376 x 1242 patch size (the loader scales the virtual camera). Not eval_fixtures.make_syns: its
+    full-size dense maps make the smoke run's point-cloud metrics take minutes per image."""
+    h, w = SYNS_SHAPE
+    splits = {"val": [], "test": []}
+    for scene, cat, mode, n in (("01", "Urban: Residential", "val", 1), ("07", "Natural - Woodland", "val", 1),
+                                ("03", "Industry: Warehouse", "test", 2)):
+        d = root / scene
+        for i in range(n):
+            stem = f"{i:02d}"
+            _png(d / "images" / f"{stem}.png", _texture(h, w, seed=700 + 10 * int(scene) + i)[0])
+            rows = np.arange(h, dtype=np.float32)[:, None]
+            depth = np.broadcast_to(80.0 / (1.0 + np.maximum(rows - h / 3, 0)), (h, w)).astype(np.float32)
+            depth[h // 3:, w // 2: w // 2 + w // 6] = 6.0 + i           # an object in front of the ground
+            depth[: h // 4] = np.nan if scene == "07" else 0.0          # sky: no LiDAR return
+            (d / "depths").mkdir(parents=True, exist_ok=True)
+            np.save(d / "depths" / f"{stem}.npy", depth)
+            edge = np.zeros((h, w), np.uint8)
+            edge[h // 3:, [w // 2 - 1, w // 2 + w // 6]] = 255
+            edge[h // 4 - 1] = 255
+            _png(d / "edges" / f"{stem}.png", edge)
+            splits[mode].append(f"{scene} {stem}.png")
+        (d / f"{scene}.txt").write_text(f"Scene {scene}\nScene Category: {cat}\nLocation: n/a\n", encoding="latin-1")
+    (root / "splits").mkdir(parents=True)
+    for mode, lines in splits.items():
+        (root / "splits" / f"{mode}_files.txt").write_text("\n".join(lines) + "\n")
 
 
 def make_sintel_full(root: Path, linker: _Linker) -> None:

@@ -269,6 +269,17 @@ def results_path(cfg, run_dir: Path, dataset: str, ckpt: Path, align, protocol: 
     return protocol_path(base / f"{dataset}_{ckpt.stem}_{align}.yaml", protocol)
 
 
+def eval_limit(limit) -> int | None:
+    """``limit=N``: the first N images of the split; unset: all, or SMOKE_EVAL_IMAGES under KBR_SMOKE=1."""
+    from kbr.config import SMOKE_EVAL_IMAGES, smoke_enabled
+
+    if limit is None:
+        return SMOKE_EVAL_IMAGES if smoke_enabled() else None
+    if int(limit) < 1:
+        raise ValueError(f"limit={limit}: expected a positive number of images (or null for all)")
+    return int(limit)
+
+
 def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     """The checkpoint mode; returns {align: mean metrics} (also written to the results files).
 
@@ -278,6 +289,7 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     import torch
     from omegaconf import OmegaConf
 
+    from kbr.config import smoke_enabled
     from kbr.eval.cache import ensure_predictions, ensure_targets
     from kbr.eval.datasets import instantiate_dataset
     from kbr.eval.predict import load_depth_net_and_config, predict_dataset, prediction_depth_range, run_dir_of
@@ -297,6 +309,13 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     reexport = bool(cfg.get("reexport", False))
 
     ds = instantiate_dataset(ev.dataset, protocol=protocol)
+    limit = eval_limit(cfg.get("limit"))
+    if limit is not None and limit < len(ds):
+        # A prefix of the split: targets and predictions list other frames than a full run's, so
+        # the caches of a full evaluation are rebuilt, never mistaken for these (and vice versa).
+        log.warning("%s: evaluating the first %d of %d images (limit=%d%s)", ev.name, limit, len(ds), limit,
+                    ", KBR_SMOKE=1" if cfg.get("limit") is None else "")
+        ds.items = ds.items[:limit]
     targets_path = targets = None
     if export is None:
         targets_path = ensure_targets(ds, protocol_path(ev.targets, protocol), reexport, run_dir, progress)
@@ -309,6 +328,8 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
         names = [ds.item_name(i) for i in range(len(ds))]
 
     shape = tuple(int(v) for v in ev.shape)
+    if smoke_enabled():   # KBR_SMOKE=1: a third of the network input size (multiples of 32, at least 64)
+        shape = tuple(max(64, 32 * round(v / 96)) for v in shape)
 
     def predict():
         device = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")

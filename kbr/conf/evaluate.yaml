@@ -21,6 +21,7 @@ workers: null           # metric processes (null: the CPUs this job may use, aff
 results_dir: null       # null: <run>/results (<run>/results_corrected for protocol=corrected)
 eval_targets_dir: ${paths.data_dir}/targets   # read-only? targets go to $KBR_CACHE_DIR/targets or <run>/targets
 reexport: false         # rebuild targets/predictions even when valid files exist
+limit: null             # evaluate the first N images only (null: all; under KBR_SMOKE=1: 4)
 progress: true          # progress bars
 
 hydra:

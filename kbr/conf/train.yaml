@@ -13,6 +13,7 @@ defaults:
   - _self_
   - preset: demo      # preset=paper: the paper's scale (model, data mix, trainer, evaluation); after _self_ so it may set top-level keys
   - smoke: ${kbr.smoke:${data}}   # KBR_SMOKE=1: every budget shrunk (conf/smoke/<data>.yaml); otherwise smoke/off
+  - smoke/model: ${kbr.smoke:${model}}   # ... and the networks (conf/smoke/model/<model>.yaml)
 
 # The four contributions ablated in the paper. Each is read by exactly one piece of code.
 method:

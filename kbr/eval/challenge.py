@@ -26,7 +26,11 @@ def check_challenge_predictions(pred: np.ndarray, dataset: str, expected: int | 
         raise ValueError(f"MDEC submissions are on SYNS-Patches {sorted(CHALLENGE_SPLITS)}, not '{dataset}'")
     if pred.ndim != 3:
         raise ValueError(f"challenge predictions must be (N, h, w) disparities, got shape {pred.shape}")
-    expected = CHALLENGE_SPLITS[dataset] if expected is None else expected
+    if expected is None:
+        from kbr.config import SMOKE_EVAL_IMAGES, smoke_enabled
+
+        # KBR_SMOKE=1 evaluates a prefix of the split: its zip checks the pipeline, it is no submission.
+        expected = min(CHALLENGE_SPLITS[dataset], SMOKE_EVAL_IMAGES) if smoke_enabled() else CHALLENGE_SPLITS[dataset]
     if len(pred) != expected:
         raise ValueError(f"{dataset} has {expected} images in its split, the predictions {len(pred)}")
     bad = ~np.isfinite(pred).reshape(len(pred), -1).all(1)

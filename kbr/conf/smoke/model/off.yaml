@@ -1,0 +1,2 @@
+# @package _global_
+# KBR_SMOKE unset or 0.
