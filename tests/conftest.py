@@ -28,3 +28,26 @@ def tiny_synthetic(tmp_path_factory) -> Path:
 
     root = tmp_path_factory.mktemp("data") / "synthetic_tiny"
     return ensure_synthetic_dataset(root, **TINY_DATA)
+
+
+def _untracked(root: Path) -> set[str] | None:
+    """Files git does not track or ignore under ``root`` (None outside a git checkout)."""
+    import subprocess
+
+    r = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=root, capture_output=True, text=True)
+    if r.returncode != 0:
+        return None
+    return {line[3:] for line in r.stdout.splitlines() if line.startswith("?? ")}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def repository_left_clean():
+    """No test (nor a job it submits, e.g. an sbatch log) leaves files in the checkout: runs and
+    data belong under outputs/ or data/ (ignored) or a temporary folder."""
+    root = Path(__file__).resolve().parents[1]
+    before = _untracked(root)
+    yield
+    if before is None:
+        return
+    new = sorted(_untracked(root) - before)
+    assert not new, f"the test run left untracked files in the repository: {new}"

@@ -243,7 +243,15 @@ def command_line_error(argv: list[str]) -> str | None:
     return missing_launcher_plugin(argv) or config_group_error(argv) or path_env_error()
 
 
+def flags_first(argv: list[str]) -> list[str]:
+    """``-m``/``--multirun`` anywhere on the line, as users type it (``... seed=1,2 -m hydra/launcher=slurm``):
+    Hydra's argparse takes overrides only on one side of a flag, so flags without a value go first."""
+    flags = [a for a in argv if a in ("-m", "--multirun")]
+    return flags + [a for a in argv if a not in flags]
+
+
 def main() -> None:
+    sys.argv[1:] = flags_first(sys.argv[1:])
     if msg := command_line_error(sys.argv[1:]):
         print(msg if msg.startswith("kbr-train:") else f"kbr-train: error: {msg}", file=sys.stderr)
         raise SystemExit(2)
