@@ -13,12 +13,15 @@
 
 The training loaders (kbr.data.base.VideoDataset.read_split) and the KITTI/Mannequin/Sintel/TUM
 evaluation loaders read the split files shipped in kbr/data/splits and refuse a split naming a frame
-absent on disk, so every frame those splits name exists here: KITTI drives hold frames
-0..<last listed> of both cameras (as the raw download), Mannequin sequences every frame from their
-first to their last listed one. To stay small and fast these ~220k frames are hard links to a few
-tiny encoded images per size (a copy where the filesystem refuses links): a test must not modify a
-frame in place. The datasets whose split lives in the data folder (SlowTV, SYNS, DIODE, NYUD, DDAD)
-hold a handful of frames.
+absent on disk (KITTI's evaluation when it exports the targets), so every frame those splits name
+exists here: KITTI drives hold frames 0..<last listed> of both cameras (as the raw download),
+Mannequin sequences every frame from their first to their last listed one. To stay small and fast
+these ~220k frames are hard links to a few tiny encoded images per size (a copy where the
+filesystem refuses links): a test must not modify a frame in place. The datasets whose split lives
+in the data folder (SlowTV, SYNS, DIODE, NYUD, DDAD) hold a handful of frames. DDAD and DIODE
+indoors are eval_fixtures' makers; the eval_fixtures KITTI/Sintel/TUM makers write their own split
+files instead of covering the shipped ones, make_syns full-size patches and make_nyud 48 x 64
+frames (the NYU-D crop needs 480 x 640), so those have their own makers here, in the same formats.
 
 Idempotent and safe across processes: the first caller builds under a lock (``root/.build.lock``)
 into a hidden temporary folder, moves the datasets in and writes ``root/.complete`` last; other

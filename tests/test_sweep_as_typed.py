@@ -1,5 +1,6 @@
 """The design card's sweep, `python train.py +experiment=ablate_araug seed=0,1,2 -m`, as a user types it:
-no hydra.sweep.dir, budgets shrunk only by KBR_SMOKE=1 (the documented smoke switch). Also with
+no hydra.sweep.dir, budgets shrunk only by KBR_SMOKE=1 (the documented smoke switch). The command itself,
+from a fresh checkout, is README.md's (run verbatim by test_docs_commands.py); here it runs with
 KBR_LOG_DIR, from another working directory, with hydra.sweep.dir given, on the real SLURM, under DDP;
 and the command-line mistakes that must stop with one clear line (exit 2) before anything is written."""
 from __future__ import annotations
@@ -44,16 +45,6 @@ def _only_sweep(multirun: Path) -> Path:
     sweeps = [p for p in multirun.iterdir() if p.is_dir()]
     assert len(sweeps) == 1, sweeps
     return sweeps[0]
-
-
-def test_design_card_sweep_as_typed(tmp_path):
-    """From a fresh working directory: outputs/multirun/<date-time>/ with the three runs and the table."""
-    _run([str(TRAIN), *SWEEP], tmp_path, _env())
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "outputs"]
-    assert sorted(p.name for p in (tmp_path / "outputs").iterdir()) == ["multirun"]
-    sweep = _only_sweep(tmp_path / "outputs" / "multirun")
-    assert len(sweep.name) == len("2026-12-16_18-00-00")
-    _check_sweep(sweep)
 
 
 def test_sweep_with_log_dir_from_another_directory_and_named_sweep(tmp_path):

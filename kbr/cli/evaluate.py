@@ -155,7 +155,11 @@ def evaluate_arrays(pred: np.ndarray, depth: np.ndarray, K: np.ndarray | None, a
         # A bounded number of images in flight: Executor.map would pickle every image up front.
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        with ProcessPoolExecutor(workers) as ex:
+        # forkserver, not fork: a process that has run torch (training's zero-shot evaluation) holds
+        # OpenMP threads, and a forked child's first torch op (log depth of the edge metrics) hangs.
+        import multiprocessing
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as ex:
             pending, todo = set(), iter(jobs)
             for job in todo:
                 pending.add(ex.submit(_worker, job))

@@ -2,7 +2,7 @@
 # The paper's scale, as the official code trained it: pretrained ConvNeXt-B depth and ConvNeXt-T
 # pose networks, the SlowTV + Mannequin + KITTI mix at full resolution with AR-Aug, 60 epochs of
 # batch 4 accumulated over 2 batches, zero-shot evaluation on the ablation table's datasets.
-#   python train.py +experiment=ablate_araug preset=paper seed=42,195,335 -m hydra/launcher=slurm
+# Usage: README.md, Experiments (one row of the paper's table on SLURM, the full model on one GPU).
 defaults:
   - override /model: kbr
   - override /data: kbr_mix
