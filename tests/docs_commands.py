@@ -16,7 +16,8 @@ What the text itself says about a command (trailing comments):
   glob, relative to the working directory, variables allowed); the harness checks it exists after.
 
 Commands run in order, one fresh copy of the repository per documentation file (a user reading it
-top to bottom), with the variables that earlier lines of the same file assigned (``RUN=...``).
+top to bottom), with the variables that earlier lines of the same file assigned (``RUN=...``), valued
+as when those lines ran.
 """
 from __future__ import annotations
 
@@ -158,14 +159,19 @@ def documented_commands(root: Path = ROOT) -> list[Command]:
     return out
 
 
-def script_for(cmd: Command, earlier: list[Command]) -> str:
-    """The bash script that runs ``cmd`` as typed, after the assignments that precede it in its file,
-    then checks what it promised."""
+def script_for(cmd: Command, values: dict[str, str], value_file: str | None = None) -> str:
+    """The bash script that runs ``cmd`` as typed, with the variables earlier lines of its file set
+    (``values``: their values when those lines ran, as in one shell session), then checks what it
+    promised. An assignment also writes its value to ``value_file``."""
+    import shlex
+
     lines = ["set -eo pipefail"]
-    lines += [c.text for c in earlier if c.assigns]
+    lines += [f"{k}={shlex.quote(v)}" for k, v in values.items()]
     lines.append(cmd.text)
     if cmd.assigns:
         lines.append(f'[ -n "${cmd.assigns}" ] || {{ echo "docs: {cmd.assigns} is empty" >&2; exit 97; }}')
+        if value_file:
+            lines.append(f'printf %s "${cmd.assigns}" > {shlex.quote(value_file)}')
     for p in cmd.promises:
         lines.append(f'ls -d -- {p} >/dev/null 2>&1 || {{ echo "docs: promised output missing: {p}" >&2; exit 98; }}')
     return "\n".join(lines) + "\n"

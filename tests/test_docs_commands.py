@@ -42,7 +42,8 @@ class DocSession:
             subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
             env.update(VIRTUAL_ENV=str(venv), PATH=f"{venv / 'bin'}{os.pathsep}{env['PATH']}")
         self.env = env
-        self.done: list[Command] = []
+        self.values: dict[str, str] = {}     # variables the file's assignment lines set, as they ran
+        self.value_file = base / slug / "value"
 
 
 def copy_checkout(dest: Path) -> None:
@@ -95,19 +96,19 @@ def test_documented_command(cmd: Command, doc_session: DocSession):
         # Running the suite from inside itself would recurse: CI runs exactly this line.
         ci = (ROOT / ".ci" / "run").read_text().splitlines()
         assert TEST_COMMAND in (line.strip() for line in ci), ".ci/run must run the README's test command"
-        doc_session.done.append(cmd)
         return
     if reason := skip_reason(cmd):
-        doc_session.done.append(cmd)
         pytest.skip(reason)
     if cmd.needs_slurm:
         from slurm import require_slurm
 
         require_slurm()
     t0 = time.time()
-    r = subprocess.run(["bash", "-c", script_for(cmd, doc_session.done)], cwd=doc_session.work, env=doc_session.env,
+    script = script_for(cmd, doc_session.values, str(doc_session.value_file))
+    r = subprocess.run(["bash", "-c", script], cwd=doc_session.work, env=doc_session.env,
                        capture_output=True, text=True, timeout=TIMEOUT_S)
-    doc_session.done.append(cmd)
+    if cmd.assigns and r.returncode == 0:
+        doc_session.values[cmd.assigns] = doc_session.value_file.read_text()
     print(f"{cmd.id}: exit {r.returncode} in {time.time() - t0:.1f} s")
     assert r.returncode == 0, (f"{cmd.id} failed (exit {r.returncode}):\n{cmd.text}\n--- stdout ---\n{r.stdout[-3000:]}"
                                f"\n--- stderr ---\n{r.stderr[-5000:]}")
@@ -156,8 +157,9 @@ def test_extraction_reads_blocks_statements_and_markers(tmp_path):
     assert cmds[1].promises == ("outputs/runs/*/x.yaml",) and cmds[4].promises == ()
     assert cmds[2].text.splitlines()[-1] == "done" and cmds[3].needs == "internet"
     assert cmds[3].code.strip() == "wandb sweep s.yaml"
-    script = script_for(cmds[2], cmds[:2])
-    assert script.splitlines()[1].startswith("A=$(ls") and "python train.py" not in script
+    script = script_for(cmds[2], {"A": "x y"})
+    assert script.splitlines()[1] == "A='x y'" and "python train.py" not in script
+    assert script_for(cmds[0], {}, "/tmp/v").splitlines()[-1] == "printf %s \"$A\" > /tmp/v"
     bad = tmp_path / "bad.md"
     bad.write_text("```bash\nwandb agent <entity>/kbr/<id>\n```\n")
     with pytest.raises(ValueError, match="bad.md:2"):

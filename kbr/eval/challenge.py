@@ -29,8 +29,11 @@ def check_challenge_predictions(pred: np.ndarray, dataset: str, expected: int | 
     if expected is None:
         from kbr.config import SMOKE_EVAL_IMAGES, smoke_enabled
 
-        # KBR_SMOKE=1 evaluates a prefix of the split: its zip checks the pipeline, it is no submission.
-        expected = min(CHALLENGE_SPLITS[dataset], SMOKE_EVAL_IMAGES) if smoke_enabled() else CHALLENGE_SPLITS[dataset]
+        expected = CHALLENGE_SPLITS[dataset]
+        if smoke_enabled() and 1 <= len(pred) <= SMOKE_EVAL_IMAGES:
+            # KBR_SMOKE=1 evaluates the first images of the split (all of a smaller one): the zip
+            # checks the pipeline, it is no submission.
+            expected = len(pred)
     if len(pred) != expected:
         raise ValueError(f"{dataset} has {expected} images in its split, the predictions {len(pred)}")
     bad = ~np.isfinite(pred).reshape(len(pred), -1).all(1)
