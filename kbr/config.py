@@ -51,6 +51,15 @@ def smoke_enabled() -> bool:
     raise ValueError(f"{SMOKE_ENV}={os.environ[SMOKE_ENV]!r}: expected 1 (shrink every budget for a smoke run) or 0")
 
 
+def eval_limit(limit) -> int | None:
+    """``limit=N``: the first N images of the split; unset: all, or SMOKE_EVAL_IMAGES under KBR_SMOKE=1."""
+    if limit is None:
+        return SMOKE_EVAL_IMAGES if smoke_enabled() else None
+    if int(limit) < 1:
+        raise ValueError(f"limit={limit}: expected a positive number of images (or null for all)")
+    return int(limit)
+
+
 def smoke_accelerator() -> str:
     import torch
 

@@ -165,7 +165,7 @@ class RecordSweptKeys(Callback):
         from kbr.io import is_writable_dir
 
         root = Path(config.hydra.sweep.dir)
-        if (root.exists() and not root.is_dir()) or not is_writable_dir(root):
+        if not is_writable_dir(root):   # also False for a path under or at a file
             # The first thing a multirun writes: stop before any job starts, with one line.
             print(f"kbr-train: error: sweep folder {root} is not a writable folder (hydra.sweep.dir, "
                   "from KBR_LOG_DIR or outputs/); expected one this user can create and write to", file=sys.stderr)

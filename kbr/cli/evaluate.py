@@ -273,17 +273,6 @@ def results_path(cfg, run_dir: Path, dataset: str, ckpt: Path, align, protocol: 
     return protocol_path(base / f"{dataset}_{ckpt.stem}_{align}.yaml", protocol)
 
 
-def eval_limit(limit) -> int | None:
-    """``limit=N``: the first N images of the split; unset: all, or SMOKE_EVAL_IMAGES under KBR_SMOKE=1."""
-    from kbr.config import SMOKE_EVAL_IMAGES, smoke_enabled
-
-    if limit is None:
-        return SMOKE_EVAL_IMAGES if smoke_enabled() else None
-    if int(limit) < 1:
-        raise ValueError(f"limit={limit}: expected a positive number of images (or null for all)")
-    return int(limit)
-
-
 def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     """The checkpoint mode; returns {align: mean metrics} (also written to the results files).
 
@@ -293,7 +282,7 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     import torch
     from omegaconf import OmegaConf
 
-    from kbr.config import smoke_enabled
+    from kbr.config import eval_limit, smoke_enabled
     from kbr.eval.cache import ensure_predictions, ensure_targets
     from kbr.eval.datasets import instantiate_dataset
     from kbr.eval.predict import load_depth_net_and_config, predict_dataset, prediction_depth_range, run_dir_of
