@@ -33,13 +33,13 @@ import argparse
 import logging
 import re
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from kbr.eval.evaluate import ALL_GROUPS as GROUPS
-from kbr.eval.evaluate import DENSE_GROUPS, evaluate_image, mean_metrics, write_results
+from kbr.eval.evaluate import DENSE_GROUPS, mean_metrics, write_results
+from kbr.eval.pool import MIN_IMAGES_FOR_POOL, map_images
 from kbr.eval.protocol import PROTOCOLS, check_protocol, protocol_path
 from kbr.io import available_cpus
 
@@ -101,11 +101,6 @@ def prediction_disparity(preds: dict, mode: str, source: str) -> np.ndarray:
     return np.asarray(scaled_disparity(np.asarray(pred, np.float32))) if mode == "sigmoid" else pred
 
 
-def _worker(args):
-    i, pred, depth, K, align, lo, hi, metrics, crop, edge, protocol = args
-    return i, evaluate_image(pred, depth, align, lo, hi, metrics, K=K, crop=crop, edge=edge, protocol=protocol)
-
-
 def evaluate_arrays(pred: np.ndarray, depth: np.ndarray, K: np.ndarray | None, align, min_depth: float,
                     max_depth: float, metrics: list[str], crop: str | None = None, workers: int | None = None,
                     progress: bool = True, names: tuple[str, str] = ("preds", "targets"),
@@ -146,36 +141,12 @@ def evaluate_arrays(pred: np.ndarray, depth: np.ndarray, K: np.ndarray | None, a
     jobs = ((i, np.asarray(pred[i]), np.asarray(view(depth, i)), None if K is None else K[i], align, min_depth,
              max_depth, metrics, crop, None if edge is None else np.asarray(view(edge, i)), protocol)
             for i in range(len(pred)))
-    workers = workers or available_cpus()
+    if workers is None:
+        workers = available_cpus() if len(pred) >= MIN_IMAGES_FOR_POOL else 1
     from tqdm import tqdm
 
-    results = [None] * len(pred)
     bar = tqdm(total=len(pred), desc="kbr-eval", disable=not progress)
-    if workers > 1 and len(pred) > 1:
-        # A bounded number of images in flight: Executor.map would pickle every image up front.
-        from concurrent.futures import FIRST_COMPLETED, wait
-
-        # forkserver, not fork: a process that has run torch (training's zero-shot evaluation) holds
-        # OpenMP threads, and a forked child's first torch op (log depth of the edge metrics) hangs.
-        import multiprocessing
-
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as ex:
-            pending, todo = set(), iter(jobs)
-            for job in todo:
-                pending.add(ex.submit(_worker, job))
-                if len(pending) >= 4 * workers:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        i, results[i] = fut.result()
-                        bar.update()
-            for fut in pending:
-                i, results[i] = fut.result()
-                bar.update()
-    else:
-        for j in jobs:
-            i, r = _worker(j)
-            results[i] = r
-            bar.update()
+    results = map_images(jobs, len(pred), workers, bar.update)
     bar.close()
     return mean_metrics(results, protocol)
 
@@ -223,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "sigmoid = raw network output of an older kbr run (scaled first)")
     p.add_argument("--out", default=None, help="results YAML to write (atomically)")
     p.add_argument("--workers", type=int, default=None,
-                   help=f"metric processes; None: the CPUs this job may use (here {available_cpus()})")
+                   help=f"metric processes; None: the CPUs this job may use (here {available_cpus()}), or 1 "
+                        f"below {MIN_IMAGES_FOR_POOL} images")
     p.add_argument("--export-challenge", default=None, metavar="ZIP",
                    help="write an MDEC submission zip of --preds instead of computing metrics")
     p.add_argument("--dataset", default="syns_test", help="the split --export-challenge is for (syns_test, syns_val)")

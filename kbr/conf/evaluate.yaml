@@ -17,7 +17,7 @@ export: null            # null (metrics) | challenge (MDEC submission zip of the
 device: auto            # auto (cuda if available) | cpu | cuda | cuda:1
 batch_size: 8           # images per network forward pass
 loader_workers: 0       # image-decoding processes for the predictions
-workers: null           # metric processes (null: the CPUs this job may use, affinity/SLURM_CPUS_PER_TASK)
+workers: null           # metric processes (null: the CPUs this job may use, affinity/SLURM_CPUS_PER_TASK; 1 below 16 images)
 results_dir: null       # null: <run>/results (<run>/results_corrected for protocol=corrected)
 eval_targets_dir: ${paths.data_dir}/targets   # read-only? targets go to $KBR_CACHE_DIR/targets or <run>/targets
 reexport: false         # rebuild targets/predictions even when valid files exist

@@ -180,7 +180,9 @@ class VideoDataset(Dataset):
         ``parse_line(parts) -> (seq, stem)`` turns a line's fields into an item; a line it cannot
         parse, a missing folder, missing frames or an empty file each raise an error naming the file.
         """
-        items, paths, folders = [], [], set()
+        items, missing = [], []
+        templates: dict[str, tuple[str, str, str] | None] = {}
+        listings: dict[str, set[str]] = {}
         for n, line in enumerate(split_file.read_text().splitlines(), 1):
             if not line.strip():
                 continue
@@ -188,20 +190,40 @@ class VideoDataset(Dataset):
                 seq, stem = parse_line(line.split())
             except (ValueError, IndexError, KeyError):
                 raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'") from None
-            path = self.image_path(seq, stem)
-            if path.parent not in folders:
-                if not path.parent.is_dir():
-                    raise FileNotFoundError(f"{split_file}:{n}: folder '{path.parent}' does not exist")
-                folders.add(path.parent)
-            paths.append(path)
+            if seq not in templates:
+                templates[seq] = self._path_template(seq)
+            t = templates[seq]
+            if t is None:
+                folder, name = os.path.split(os.fspath(self.image_path(seq, stem)))
+            else:
+                folder, name = t[0], t[1] + stem + t[2]
+            if folder not in listings:
+                if not os.path.isdir(folder):
+                    raise FileNotFoundError(f"{split_file}:{n}: folder '{folder}' does not exist")
+                listings[folder] = set(os.listdir(folder))
+            if name not in listings[folder]:
+                missing.append(os.path.join(folder, name))
             items.append((seq, stem))
-        missing = missing_files(paths)
         if missing:
             raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent on disk, "
                                     f"e.g. {missing[:3]}")
         if not items:
             raise ValueError(f"split file '{split_file}' is empty: expected lines '{expected}'")
         return items
+
+    def _path_template(self, seq: str) -> tuple[str, str, str] | None:
+        """(folder, prefix, suffix) with ``image_path(seq, stem) == folder/prefix+stem+suffix``, or None
+        when ``image_path`` does more than format the stem into the file name. Building one Path per
+        line made reading a 190k-line split take seconds."""
+        mark = "\x00stem\x00"
+        try:
+            folder, name = os.path.split(os.fspath(self.image_path(seq, mark)))
+        except (ValueError, TypeError, KeyError):
+            return None
+        if mark in folder or name.count(mark) != 1:
+            return None
+        prefix, suffix = name.split(mark)
+        return folder, prefix, suffix
 
     def __len__(self) -> int:
         return len(self.items)
