@@ -19,7 +19,7 @@
 
    reported as median and min seconds per image over ``--repeats`` runs after one warm-up, and images/s
    (1 / median).
-2. ``kbr-eval --preds P.npz --targets T.npz --metrics eigen,benchmark,pointcloud`` (arrays mode, in this
+2. ``kbr-eval-arrays --preds P.npz --targets T.npz --metrics eigen,benchmark,pointcloud`` (in this
    process, its output silenced) on ``--images`` such images (predictions stored at half size, as the
    networks predict them, upsampled by kbr-eval), with 1 worker and with all CPUs this job may use:
    wall time (npz reading and the process pool's start included) and images/s.
@@ -127,8 +127,8 @@ def run_groups_subprocess(shape: tuple[int, int], repeats: int) -> dict:
 
 
 def time_kbr_eval(shape: tuple[int, int], n_images: int, workers: list[int]) -> list[dict]:
-    """kbr-eval (arrays mode) wall time on n_images images, per worker count."""
-    from kbr.cli.evaluate import main as eval_main
+    """kbr-eval-arrays wall time on n_images images, per worker count."""
+    from kbr.cli.evaluate_arrays import main as eval_main
 
     rng = np.random.default_rng(1)
     out = []

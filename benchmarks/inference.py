@@ -11,7 +11,7 @@ Models (random weights: speed does not depend on them):
 
 each wrapped in ``kbr.predict.KBRModel`` (what ``kbr.load_model`` returns for a checkpoint) and measured two ways:
 
-- ``network``: ``kbr-predict``'s forward (``kbr.predict._Predictor.disparities``: the depth net's finest
+- ``network``: ``kbr-predict``'s forward (``kbr.predict.Predictor.disparities``: the depth net's finest
   sigmoid disparity, under bf16 autocast with ``--precision bf16``) on a (B, 3, H, W) batch, for every
   ``--threads`` x ``--batch-sizes`` pair: median seconds per batch over ``--iters`` runs after
   ``--warmup`` runs, images/s = B / median;
@@ -67,11 +67,11 @@ def build_model(name: str, device):
 
 def predictor(model, device, batch_size: int, precision: str, out: Path):
     """kbr-predict's batch predictor for ``model`` (no inputs: only its forward is used)."""
-    from kbr.predict import PredictOptions, RunReport, _Predictor
+    from kbr.predict import PredictOptions, Predictor, RunReport
 
     opts = PredictOptions(ckpt=Path("<in-memory>"), inputs=[], out=out, batch_size=batch_size, device=str(device),
                           precision=precision, progress=False)
-    return _Predictor(model, opts, device, RunReport(), None, None)
+    return Predictor(model, opts, device, RunReport(), None, None)
 
 
 def sync(device) -> None:

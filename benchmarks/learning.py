@@ -34,7 +34,7 @@ Also reports the learned focal length against the true one (learned K on).
     python benchmarks/learning.py                      # trains with the default config first
     python benchmarks/learning.py --run outputs/runs/<date>/base/042   # evaluate a finished run
     python benchmarks/learning.py --run <run> --json   # the whole result as JSON on stdout
-    python benchmarks/learning.py --run <run> --panel docs/demo_panel.png   # and the README's panel
+    python benchmarks/learning.py --run <run> --panel docs/demo_panel.png   # and the panel of the README and docs/demo.md
 
 Overrides after the options (default ``logger=csv``) compose the config as for train.py, e.g.
 ``data.root=data/synthetic_v4 data.prepare.version=4`` for a run trained on an older render.
@@ -304,7 +304,7 @@ def main() -> None:
 
     t = time.time()
     if args.run is None:
-        from kbr.cli.train import run
+        from kbr.train import run
 
         run(cfg)
         res["train_wall_s"] = time.time() - t

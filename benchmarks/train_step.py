@@ -7,7 +7,7 @@
 P1: ResNet-18 depth + ResNet-18 pose at 192x320; P2: ConvNeXt-B depth + ConvNeXt-T pose at 384x640
 (the paper's networks). Both: batch 4, two supports (k = -1, +1), learned K, no AR-Aug, min
 reprojection + automask + edge-aware smoothness over 4 scales, forward + backward + AdamW step, driven
-by a Lightning Trainer on the CPU, as ``../shared/bench/official_speed_probe.py`` drives the official
+by a Lightning Trainer on the CPU, as a probe script run from a checkout of the official code drives its
 ``MonoDepthModule`` on the same synthetic batch (a smooth random texture, supports shifted by +-4 px).
 
 Prints ``step_s_median``, ``step_s_min``, ``peak_rss_mib`` and the split: network forward (depth and

@@ -11,24 +11,34 @@ import lightning as L
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from kbr.io import temporary_path
+
 log = logging.getLogger(__name__)
 
 LAST, PREVIOUS = "last.ckpt", "last.prev.ckpt"
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
-    """Write to ``<path>.tmp`` and rename: a crash mid-save never corrupts a checkpoint. The
-    ``last.ckpt`` being replaced is kept as ``last.prev.ckpt``, the fallback when ``last.ckpt``
-    turns out unreadable (``find_resume_checkpoint``)."""
+    """Write to a uniquely named temporary file beside the checkpoint and rename: a crash mid-save
+    never corrupts a checkpoint. The ``last.ckpt`` being replaced is kept as ``last.prev.ckpt``, the
+    fallback when ``last.ckpt`` turns out unreadable (``find_resume_checkpoint``).
+
+    Not Lightning's own atomic save: it goes through an fsspec transaction whose temporary file lives
+    in the system's temporary folder, so on a cluster (checkpoints on a network file system) the final
+    move is a copy across file systems, not an atomic rename, and a job killed during it leaves a
+    truncated ``last.ckpt``."""
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options=None) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(checkpoint, tmp)
-        if path.name == LAST and path.is_file():
-            os.replace(path, path.with_name(PREVIOUS))
-        os.replace(tmp, path)
+        tmp = temporary_path(path)
+        try:
+            torch.save(checkpoint, tmp)
+            if path.name == LAST and path.is_file():
+                os.replace(path, path.with_name(PREVIOUS))
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
 
 def checkpoint_is_readable(path: str | Path) -> bool:

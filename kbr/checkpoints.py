@@ -225,14 +225,18 @@ def _strip(sd: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
 
 
 # --- configs ----------------------------------------------------------------------------------------
+def run_dir_of(ckpt: Path) -> Path:
+    """``<run>/checkpoints/<name>.ckpt`` -> ``<run>`` (``<root>/<experiment>/<variant>/<seed>``)."""
+    ckpt = Path(ckpt)
+    return ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
+
+
 def training_config(path: str | Path, state: dict) -> dict:
     """The training config of a kbr checkpoint: ``kbr_config`` (resolved, written by KBRModule),
     else the run's ``.hydra/config.yaml``."""
     if state.get("kbr_config"):
         return state["kbr_config"]
     from omegaconf import OmegaConf
-
-    from kbr.eval.predict import run_dir_of
 
     hydra_cfg = run_dir_of(Path(path)) / ".hydra" / "config.yaml"
     if hydra_cfg.is_file():

@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import yaml
 from omegaconf import OmegaConf
 
 # The configs are package data (kbr/conf, also reached as the repository's top-level conf/ link), so
@@ -19,8 +20,6 @@ def register_resolvers() -> None:
     if not OmegaConf.has_resolver("kbr.if"):
         OmegaConf.register_new_resolver("kbr.if", lambda cond, a, b: a if cond else b)
     if not OmegaConf.has_resolver("kbr.run_tag"):
-        from kbr.hydra_callbacks import run_tag
-
         OmegaConf.register_new_resolver("kbr.run_tag", run_tag)
     if not OmegaConf.has_resolver("kbr.slurm_gpus"):
         OmegaConf.register_new_resolver("kbr.slurm_gpus", slurm_gpus)
@@ -102,19 +101,20 @@ def compose_config(overrides: list[str] | tuple[str, ...] = (), output_dir: str 
     return cfg
 
 
-# Config groups a command line may select (kbr-train); hydra/ and eval/ are checked by Hydra itself.
+# Config groups a kbr-train command line may select; hydra/ is checked by Hydra itself, eval/ is kbr-eval's.
 _CHECKED_GROUPS_SKIP = {"hydra", "eval", "smoke"}
 _SWEEP_FUNCTIONS = ("choice(", "range(", "interval(", "glob(", "sort(", "shuffle(", "tag(")
 
 
-def config_group_error(argv: list[str], config_dir: Path = CONFIG_DIR) -> str | None:
+def config_group_error(argv: list[str], config_dir: Path = CONFIG_DIR,
+                       skip: set[str] | frozenset[str] = frozenset(_CHECKED_GROUPS_SKIP)) -> str | None:
     """One line naming a config-group choice on the command line that has no file (``preset=papr``,
     ``+experiment=ablate_nope``) and the options there are, or None. Hydra's own message for this
     is a multi-line traceback report with exit code 1."""
     for arg in argv:
         key, sep, value = arg.partition("=")
         group = key.lstrip("+~")
-        if not sep or arg.startswith("-") or group in _CHECKED_GROUPS_SKIP or not (config_dir / group).is_dir():
+        if not sep or arg.startswith("-") or group in skip or not (config_dir / group).is_dir():
             continue
         if value.startswith(_SWEEP_FUNCTIONS) or value in ("", "null"):
             continue
@@ -141,3 +141,42 @@ def path_env_error() -> str | None:
             return f"{name}={value} is not writable; expected a folder this user can write {what} to"
     return None
 
+
+# --- one run folder per override set ------------------------------------------------------------
+SWEPT_KEYS_FILE = ".swept_keys"
+# Swept keys that already have their own folder level: the variant (from the experiment) and the seed.
+OWN_LEVEL_KEYS = {"seed", "experiment"}
+MAX_TAG_LEN = 80
+
+
+def swept_keys(task_overrides: list[str]) -> list[str]:
+    """Keys that a multirun's command line sweeps (``k=a,b``, ``k=range(...)``, ...)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(list(task_overrides))
+    return [o.get_key_element().lstrip("+~") for o in parsed if o.is_sweep_override()]
+
+
+def run_tag(sweep_dir: str, task_overrides) -> str:
+    """``"k=v,k2=v2/"`` for this job's values of the swept keys other than seed and experiment (a
+    folder level between the variant and the seed), ``""`` when only those are swept. Long tags
+    become ``h<hash>`` (the full overrides are in the run's ``.hydra/overrides.yaml``)."""
+    f = Path(sweep_dir) / SWEPT_KEYS_FILE
+    if not f.is_file():
+        return ""
+    keys = {k for k in (yaml.safe_load(f.read_text()) or []) if k not in OWN_LEVEL_KEYS}
+    if not keys:
+        return ""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parts = []
+    for o in OverridesParser.create().parse_overrides(list(task_overrides)):
+        key = o.get_key_element().lstrip("+~")
+        if key in keys:
+            parts.append(f"{key}={o.get_value_element_as_str()}")
+    tag = ",".join(sorted(parts)).replace("/", "_").replace(" ", "")
+    if len(tag) > MAX_TAG_LEN:
+        import hashlib
+
+        tag = "h" + hashlib.sha1(tag.encode()).hexdigest()[:10]
+    return f"{tag}/" if tag else ""

@@ -177,7 +177,8 @@ def flip_intrinsics(K: Tensor, width: int, convention: str = "official") -> Tens
 
 
 def sigmoid_to_disp(sigmoid: Tensor, min_depth: float = 0.1, max_depth: float = 100.0) -> Tensor:
-    """Map a sigmoid output in [0, 1] to the scaled disparity in [1 / max_depth, 1 / min_depth]."""
+    """Map a sigmoid output in [0, 1] to the scaled disparity in [1 / max_depth, 1 / min_depth]
+    (a tensor, or a NumPy array: the same arithmetic, precision kept)."""
     min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
     return min_disp + (max_disp - min_disp) * sigmoid
 

@@ -9,6 +9,7 @@ files member by member (peak memory: one image, not the whole stack).
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import uuid
 import zipfile
@@ -17,19 +18,23 @@ from typing import Iterator
 
 import numpy as np
 
+log = logging.getLogger(__name__)
 
-def temporary_path(path: str | Path) -> Path:
-    """A sibling of ``path`` that no other process or thread will choose."""
+
+def temporary_path(path: str | Path, keep_suffix: bool = False) -> Path:
+    """A sibling of ``path`` that no other process or thread will choose; ``keep_suffix`` ends it with
+    ``path``'s own extension, for writers that pick the format by it (OpenCV's ``imwrite``)."""
     path = Path(path)
-    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp = f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    return path.with_name(tmp + path.suffix if keep_suffix else tmp)
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | Path) -> Iterator[Path]:
+def atomic_output(path: str | Path, keep_suffix: bool = False) -> Iterator[Path]:
     """Yield a temporary path to write; on success it replaces ``path``, on error it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_path(path)
+    tmp = temporary_path(path, keep_suffix)
     try:
         yield tmp
         os.replace(tmp, path)
@@ -53,21 +58,34 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 
 
 @contextlib.contextmanager
-def file_lock(path: str | Path) -> Iterator[Path]:
-    """Exclusive advisory lock on ``<path>.lock`` (``fcntl.flock``; works across processes on one
-    machine and on NFSv4, where Linux maps it to a POSIX lock). Blocks until it is free. Raises
-    PermissionError/OSError when the folder is not writable (callers fall back elsewhere)."""
-    import fcntl
+def file_lock(path: str | Path, timeout: float = -1) -> Iterator[Path]:
+    """Exclusive lock on ``<path>.lock`` across processes, and across nodes where the file system has
+    locks (``filelock``: ``flock``, which Linux maps to POSIX locks on NFSv4). Waits up to ``timeout``
+    seconds (-1: for ever), then raises TimeoutError naming the file. On a file system without locks
+    it warns and goes on: the writes it guards are atomic anyway, only concurrent rebuilds may repeat
+    work. PermissionError/OSError when the folder is not writable (callers fall back elsewhere)."""
+    import errno
+
+    from filelock import FileLock, Timeout
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lock = path.with_name(path.name + ".lock")
-    with open(lock, "a+") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield lock
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    lock_path = path.with_name(path.name + ".lock")
+    lock = FileLock(lock_path, timeout=timeout)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise TimeoutError(f"{lock_path} is held by another process for more than {timeout:g} s") from None
+    except OSError as e:
+        if e.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+            raise
+        log.warning("no file locks on %s (%s): going on without a lock", lock_path.parent, e)
+        yield lock_path
+        return
+    try:
+        yield lock_path
+    finally:
+        lock.release()
 
 
 def is_writable_dir(path: str | Path) -> bool:

@@ -127,7 +127,6 @@ class KBRModule(L.LightningModule):
         K = K_pred if K_pred is not None else batch["K"]
         n, b, _, h, w = supports.shape
         scales = sorted(disps)
-        s = len(scales)
         # Every scale's disparity upsampled to the input size: all scales and supports in one warp.
         disp_up = torch.stack([F.interpolate(disps[k], size=(h, w), mode="bilinear", align_corners=False)
                                for k in scales])                                  # (S, B, 1, H, W)

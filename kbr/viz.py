@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import functools
-import os
 from pathlib import Path
 
 import cv2
@@ -63,8 +62,8 @@ def make_panel(image: Tensor, disp: Tensor, mask: Tensor | None = None) -> np.nd
 
 
 def save_png(rgb: np.ndarray, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    cv2.imwrite(str(tmp), rgb[..., ::-1])
-    os.replace(tmp, path)
+    from kbr.io import atomic_output
+
+    with atomic_output(path, keep_suffix=True) as tmp:
+        if not cv2.imwrite(str(tmp), rgb[..., ::-1]):
+            raise OSError(f"could not write '{path}'")

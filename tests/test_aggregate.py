@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from kbr.aggregate import aggregate
+from kbr.sweep import aggregate
 from kbr.cli.aggregate import main as aggregate_main
 
 # shared/ lies beside the checkout (for developers and CI alike).
@@ -106,7 +106,7 @@ def test_bad_inputs(tmp_path, caplog):
 
 def test_published_rows_reproduce_the_paper_base_row():
     """The shipped copy of the published results (package data) gives the paper's rows."""
-    from kbr.aggregate import PUBLISHED_ROOT
+    from kbr.sweep import PUBLISHED_ROOT
 
     assert len(list(PUBLISHED_ROOT.glob("*/*/results/*_last_*.yaml"))) == 6 * 3 * 22
     if REFERENCE.is_dir():  # the shipped copy is the published data, byte for byte
@@ -126,7 +126,7 @@ def test_published_rows_reproduce_the_paper_base_row():
 def test_with_published_marks_cells_outside_the_seed_spread(tmp_path, capsys):
     """Our base row: KEZ AbsRel 6.50 (published 6.16 ± 0.06 over 3 seeds) is flagged; the rest
     equals the published means. Rank/Δ of our rows are over our rows only."""
-    from kbr.aggregate import PUBLISHED_ROOT, read_results
+    from kbr.sweep import PUBLISHED_ROOT, read_results
 
     for seed in ("000", "001"):
         for d in DATASETS:

@@ -10,7 +10,7 @@ from PIL import Image
 from conftest import tiny_overrides
 from kbr.cli.aggregate import main as aggregate_main
 from kbr.cli.evaluate import main as eval_main
-from kbr.cli.train import run
+from kbr.train import run
 from kbr.config import compose_config
 from kbr.eval.predict import load_depth_net
 
@@ -76,7 +76,8 @@ def test_checkpoint_mode_bad_input(trained_run, tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(tmp_path / "Sintel") in err and "MPI-Sintel" in err
     assert eval_main([f"ckpt={ckpt}", "--align", "lsqr"]) == 2
-    assert "mix of Hydra overrides" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown option(s) ['--align']" in err and "kbr-eval-arrays" in err and len(err.splitlines()) == 1
 
 
 def test_training_evaluates_zero_shot_datasets(tiny_synthetic, tmp_path):

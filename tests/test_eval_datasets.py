@@ -185,7 +185,7 @@ def test_malformed_files_are_named(tmp_path):
 
 
 def test_targets_are_memory_mapped_when_stored(tmp_path):
-    from kbr.cli.evaluate import load_npz as cli_load_npz
+    from kbr.eval.pipeline import load_npz as cli_load_npz
 
     depth = np.random.default_rng(0).uniform(1, 9, (3, 4, 5)).astype(np.float32)
     np.savez(tmp_path / "t.npz", depth=depth, K=np.tile(np.eye(4), (3, 1, 1)))

@@ -129,7 +129,7 @@ def test_read_only_targets_folder_falls_back_to_the_cache_dir(tmp_path, monkeypa
 
 
 def test_streamed_export_pads_each_map_and_stays_memory_mappable(tmp_path):
-    from kbr.cli.evaluate import load_npz
+    from kbr.eval.pipeline import load_npz
 
     ds = SlowDataset(tmp_path / "l.txt", n=3, delay=0, shapes=((6, 8), (4, 5), (6, 7)))
     out = export_targets(ds, tmp_path / "t.npz", progress=False)
@@ -164,7 +164,7 @@ def test_available_cpus_follows_the_job_allocation(monkeypatch):
 
 
 def test_challenge_submission_format_and_errors(tmp_path):
-    from kbr.cli.evaluate import main as eval_main
+    from kbr.cli.evaluate_arrays import main as eval_main
     from kbr.eval.challenge import write_challenge_submission
 
     pred = np.random.default_rng(0).uniform(0.01, 10, (775, 6, 20)).astype(np.float32)
@@ -189,19 +189,26 @@ def test_challenge_submission_format_and_errors(tmp_path):
     assert zipfile.ZipFile(tmp_path / "v.zip").namelist() == ["pred.npz"]
 
 
-def test_help_lists_checkpoint_keys_and_every_option_default(capsys):
-    from kbr.cli.evaluate import build_parser, main as eval_main
+def test_help_explains_every_key_and_shows_the_defaults(capsys):
+    """kbr-eval --help is Hydra's, with kbr's template: every key of conf/evaluate.yaml is explained
+    and the composed defaults follow; kbr-eval-arrays documents every option's default."""
+    import yaml
 
-    with pytest.raises(SystemExit) as e:
-        eval_main(["--help"])
-    assert e.value.code == 0
+    from kbr.cli.evaluate import main as eval_main
+    from kbr.cli.evaluate_arrays import build_parser
+    from kbr.config import CONFIG_DIR
+
+    assert eval_main(["--help"]) == 0
     text = capsys.readouterr().out
-    for key, default in [("ckpt", "required"), ("eval", "syns_val"), ("align", "lsqr"), ("device", "auto"),
-                         ("batch_size", "8"), ("workers", "null"), ("protocol", "official"), ("export", "null"),
-                         ("reexport", "false"), ("results_dir", "null")]:
-        line = next((ln for ln in text.splitlines() if ln.strip().startswith(f"{key}=")), None)
-        assert line is not None and f"(default: {default})" in line, (key, line)
+    keys_part, defaults_part = text.split("== Keys (key=value) ==")[1].split("== Defaults (the composed config) ==")
+    keys = [k for k in yaml.safe_load((CONFIG_DIR / "evaluate.yaml").read_text()) if k not in ("defaults", "hydra")]
+    assert len(keys) >= 13
+    for key in keys + ["eval"]:
+        line = next((ln for ln in keys_part.splitlines() if ln.strip().startswith(f"{key}=")), None)
+        assert line is not None and len(line.split(None, 1)[1]) > 10, (key, line)
+    defaults = yaml.safe_load(defaults_part.split("Examples:")[0])
+    assert defaults["align"] == "lsqr" and defaults["ckpt"] == "???" and defaults["batch_size"] == 8
+    assert defaults["eval"]["name"] == "syns_val" and defaults["workers"] is None
     for action in build_parser()._actions:
         if action.dest != "help":
             assert action.help and "%(default)" not in action.help, action.dest
-    assert text.count("(default:") >= 12

@@ -13,7 +13,7 @@ def test_metric_workers_finish_after_torch_ran_in_the_parent():
         import numpy as np, torch
         torch.set_num_threads(2)
         (torch.randn(512, 512) @ torch.randn(512, 512)).sum().item()   # the parent's OpenMP pool is up
-        from kbr.cli.evaluate import evaluate_arrays
+        from kbr.eval.pipeline import evaluate_arrays
         rng = np.random.default_rng(0)
         depth = np.full((3, 48, 96), 12.0, np.float32); depth[:, :, 48:] = 4.0
         edge = np.zeros(depth.shape, np.uint8); edge[:, :, 47] = 1

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import yaml
 
-from kbr.cli.evaluate import main as eval_main
+from kbr.cli.evaluate_arrays import main as eval_main
 from kbr.eval.align import align_depth, lsqr_scale_shift
 from kbr.eval.evaluate import crop_mask, evaluate_image, mean_metrics
 from kbr.eval.metrics import benchmark_metrics, eigen_metrics, metric_direction

@@ -186,7 +186,7 @@ def test_reduced_jpeg_decode_matches_full_decode(tmp_path, monkeypatch):
 def test_kbr_mix_trains_on_all_three_loaders(tiny_synthetic, tmp_path, monkeypatch, caplog):
     """data=kbr_mix end to end on tiny fixtures: SlowTV layout (the embedded data), Mannequin, KITTI."""
     from conftest import tiny_overrides
-    from kbr.cli.train import run
+    from kbr.train import run
     from kbr.config import compose_config
     from kbr.module import KBRModule
 

@@ -12,9 +12,10 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
-from kbr.aggregate import aggregate, discover_runs, sweep_lock, write_sweep_table
-from kbr.cli.aggregate import build_sbatch_command, main as aggregate_main, submit_after_sweep, submitit_job_ids
-from kbr.hydra_callbacks import AggregateSweep
+from kbr.sweep import aggregate, discover_runs, sweep_lock, write_sweep_table
+from kbr.cli.aggregate import main as aggregate_main
+from kbr.sweep.slurm import build_sbatch_command, submit_after_sweep, submitit_job_ids
+from kbr.sweep.callbacks import AggregateSweep
 
 ROOT = Path(__file__).resolve().parents[1]
 M = ["AbsRel", "F-Score (10)"]
@@ -157,7 +158,7 @@ def test_on_job_end_rebuilds_the_table_also_for_a_failed_job(tmp_path):
 def test_lock_is_exclusive_across_processes(tmp_path):
     root = make_broken_sweep(tmp_path / "sweep")
     holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from kbr.aggregate import sweep_lock\n"
+        "import sys, time; from kbr.sweep import sweep_lock\n"
         f"with sweep_lock({str(root)!r}):\n    print('locked', flush=True); time.sleep(30)")],
         stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     try:

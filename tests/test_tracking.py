@@ -106,7 +106,7 @@ def test_offline_run_is_resumed_by_the_next_attempt(clean_env, tmp_path):
 
 def test_rank_delta_summary_run_offline(clean_env, tmp_path):
     """The sweep's summary run: logged once per distinct table, to the same run id."""
-    from kbr.aggregate import write_sweep_table
+    from kbr.sweep import write_sweep_table
     from kbr.tracking import SUMMARY_RUN_ID_FILE
 
     clean_env.setenv("WANDB_MODE", "offline")

@@ -5,7 +5,7 @@ import torch
 import yaml
 
 from conftest import tiny_overrides
-from kbr.cli.train import run
+from kbr.train import run
 from kbr.config import compose_config
 from kbr.module import KBRModule
 

@@ -11,67 +11,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import cv2
-import numpy as np
-import torch
-
-from kbr.data.base import read_intrinsics
-from kbr.geometry import scale_intrinsics
-
-
-def convert_sequence(args) -> tuple[str, int]:
-    src, dst, shape, quality = args
-    dst.mkdir(parents=True, exist_ok=True)
-    K = read_intrinsics(src / "intrinsics.txt")
-    n, size = 0, None
-    for f in sorted(src.glob("*.png")):
-        out = dst / f"{f.stem}.jpg"
-        if out.is_file():
-            n += 1
-            continue
-        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-        if img is None:
-            print(f"kbr-prepare: skipping unreadable frame '{f}'", file=sys.stderr)
-            continue
-        size = img.shape[:2]
-        small = img if shape is None or tuple(shape) == size else \
-            cv2.resize(img, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
-        tmp = dst / f".{f.stem}.tmp.jpg"
-        cv2.imwrite(str(tmp), small, [cv2.IMWRITE_JPEG_QUALITY, quality])
-        os.replace(tmp, out)
-        n += 1
-    if size is None and shape is not None:   # all converted before: the size comes from any source frame
-        first = next(iter(sorted(src.glob("*.png"))), None)
-        size = cv2.imread(str(first)).shape[:2] if first is not None else shape
-    # Native size (no --shape): the intrinsics are copied unchanged.
-    Ks = K if shape is None else scale_intrinsics(torch.from_numpy(K), shape[1] / size[1], shape[0] / size[0]).numpy()
-    tmp = dst / "intrinsics.txt.tmp"
-    np.savetxt(tmp, Ks, fmt="%.6f")
-    os.replace(tmp, dst / "intrinsics.txt")
-    return src.name, n
-
-
-def prepare_slowtv(root: Path, out: Path, shape: tuple[int, int] | None = None, quality: int = 95,
-                   workers: int = 1) -> dict:
-    """Convert every sequence of ``root`` into ``out``; ``shape`` (h, w) resizes, None keeps the size."""
-    if not (root / "splits").is_dir():
-        raise FileNotFoundError(f"'{root}' is not a SlowTV root (no splits/ folder)")
-    seqs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "intrinsics.txt").is_file())
-    if not seqs:
-        raise FileNotFoundError(f"no sequence folders with intrinsics.txt under '{root}'")
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = [(s, out / s.name, shape, quality) for s in seqs]
-    with ProcessPoolExecutor(workers) as ex:
-        done = dict(ex.map(convert_sequence, jobs))
-    shutil.copytree(root / "splits", out / "splits", dirs_exist_ok=True)
-    if (root / "categories.txt").is_file():
-        shutil.copy2(root / "categories.txt", out / "categories.txt")
-    return done
+from kbr.data.prepare import prepare_slowtv
 
 
 def main(argv: list[str] | None = None) -> int:

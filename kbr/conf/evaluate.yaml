@@ -4,10 +4,13 @@
 # <run>/results/<dataset>_<ckpt>_<align>.yaml, where <run> = <root>/<experiment>/<variant>/<seed>
 # is the folder holding checkpoints/<ckpt>.ckpt. protocol=corrected uses the same names in
 # folders suffixed _corrected (targets_corrected/, predictions_corrected/, results_corrected/).
-# `kbr-eval --help` lists these keys (one `key: default  # comment` per line below).
+# `kbr-eval --help` explains these keys (conf/hydra/help/kbr_eval.yaml) and shows their defaults.
 defaults:
   - eval: syns_val
   - paths: default
+  - override hydra/help: kbr_eval
+  - override hydra/job_logging: none   # kbr-eval logs to the terminal only, no .log file in the cwd
+  - override hydra/hydra_logging: none
   - _self_
 
 ckpt: ???               # path to a .ckpt written by kbr-train

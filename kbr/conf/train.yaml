@@ -23,7 +23,7 @@ method:
   ar_aug: true        # false: no aspect-ratio augmentation
 
 # official: K and pixel conventions as the official code trained the published models;
-# corrected: exact ones (see kbr/geometry.py and the README table).
+# corrected: exact ones (see kbr/geometry.py and the table in docs/fidelity.md).
 recipe: official
 
 variant: base         # results-folder name, as in the published results (base, fwd, no_ar_aug, ...)

@@ -179,10 +179,10 @@ def predict_disparity(depth_net: torch.nn.Module, image: np.ndarray, n_pixels: i
     """Scaleless disparity (h, w) for an RGB uint8 image at a network size with about n_pixels: the
     sigmoid output scaled to [1/100, 1/0.1] as in the stored predictions (median alignment
     depends on it)."""
-    from kbr.eval.predict import scaled_disparity
+    from kbr.geometry import sigmoid_to_disp
 
     x = network_input(image, n_pixels)[None].to(device)
-    return scaled_disparity(depth_net(x)[0][0, 0].float()).cpu().numpy()
+    return sigmoid_to_disp(depth_net(x)[0][0, 0].float()).cpu().numpy()
 
 
 def evaluate_network(depth_net: torch.nn.Module, items: Iterable[dict], n_pixels: int, aligns=("lsqr", "median"),

@@ -22,17 +22,9 @@ from torch.utils.data import DataLoader, Dataset
 from kbr.data.base import resize_image
 from kbr.eval.datasets.base import EvalDataset
 from kbr.eval.protocol import is_official
+from kbr.geometry import sigmoid_to_disp
 
 OFFICIAL_DEPTH_RANGE = (0.1, 100.0)
-
-
-def scaled_disparity(sigmoid, min_depth: float = 0.1, max_depth: float = 100.0):
-    """Sigmoid disparity -> scaled disparity in [1/max_depth, 1/min_depth] (tensor or array,
-    precision kept)."""
-    if not 0 < min_depth < max_depth:
-        raise ValueError(f"depth range must satisfy 0 < min_depth < max_depth, got ({min_depth}, {max_depth})")
-    i_min, i_max = 1 / max_depth, 1 / min_depth
-    return (i_max - i_min) * sigmoid + i_min
 
 
 def prediction_depth_range(protocol: str, train_cfg: dict | None = None) -> tuple[float, float]:
@@ -40,7 +32,10 @@ def prediction_depth_range(protocol: str, train_cfg: dict | None = None) -> tupl
     if is_official(protocol):
         return OFFICIAL_DEPTH_RANGE
     model = (train_cfg or {}).get("model") or {}
-    return float(model.get("min_depth", 0.1)), float(model.get("max_depth", 100.0))
+    lo, hi = float(model.get("min_depth", 0.1)), float(model.get("max_depth", 100.0))
+    if not 0 < lo < hi:
+        raise ValueError(f"depth range must satisfy 0 < min_depth < max_depth, got ({lo}, {hi})")
+    return lo, hi
 
 
 def resize_network_input(img: np.ndarray, shape: tuple[int, int], protocol: str) -> np.ndarray:
@@ -53,12 +48,6 @@ def resize_network_input(img: np.ndarray, shape: tuple[int, int], protocol: str)
 
         return np.asarray(Image.fromarray(img).resize((w, h), resample=Image.Resampling.BILINEAR))
     return resize_image(img, (h, w))[0]
-
-
-def run_dir_of(ckpt: Path) -> Path:
-    """``<run>/checkpoints/<name>.ckpt`` -> ``<run>`` (``<root>/<experiment>/<variant>/<seed>``)."""
-    ckpt = Path(ckpt)
-    return ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
 
 
 def load_depth_net(ckpt: str | Path, device: str | torch.device = "cpu") -> torch.nn.Module:
@@ -106,7 +95,7 @@ def predict_dataset(depth_net: torch.nn.Module, ds: EvalDataset, shape: tuple[in
     i = 0
     for x in tqdm(loader, desc=f"predict {ds.name}", disable=not progress):
         x = x.to(device).float().div(255)
-        disp = scaled_disparity(depth_net(x)[0][:, 0].float(), *depth_range).cpu().numpy()
+        disp = sigmoid_to_disp(depth_net(x)[0][:, 0].float(), *depth_range).cpu().numpy()
         out[i:i + len(disp)] = disp
         i += len(disp)
     return out

@@ -3,7 +3,7 @@
 The published KBR numbers were produced by the official code. Where that code and ours would
 give different numbers, ``protocol="official"`` does what the official code did and
 ``protocol="corrected"`` does what it meant to do. Each difference is one named behaviour, read by
-one function (the table is the single list of them; README "protocol=official vs corrected"):
+one function (the table is the single list of them; docs/fidelity.md, "protocol="):
 
 ===================  =====================================  ==========================================
 behaviour            official                               corrected                        read by

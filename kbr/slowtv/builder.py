@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from kbr.io import atomic_write_text
+from kbr.io import atomic_output, atomic_write_text
 
 log = logging.getLogger(__name__)
 VIDEO_EXTS = (".mp4", ".mkv", ".webm", ".mov", ".avi")
@@ -122,10 +122,9 @@ def extract_frames(video: Path, seq_dir: Path, cfg: BuildConfig, progress: bool 
             stem = f"{sample:010d}"
             path = seq_dir / f"{stem}.png"
             if not path.is_file():
-                tmp = seq_dir / f".{stem}.tmp.png"
-                if not cv2.imwrite(str(tmp), frame):
-                    raise BuildError(f"could not write '{tmp}'")
-                os.replace(tmp, path)
+                with atomic_output(path, keep_suffix=True) as tmp:
+                    if not cv2.imwrite(str(tmp), frame):
+                        raise BuildError(f"could not write '{path}'")
             stems.append(stem)
         sample += 1
         bar.update()

@@ -10,11 +10,11 @@ job:
 callbacks:
   # Records which keys the multirun sweeps: distinct override sets get distinct run folders.
   swept_keys:
-    _target_: kbr.hydra_callbacks.RecordSweptKeys
+    _target_: kbr.sweep.callbacks.RecordSweptKeys
   # Rebuilds <sweep>/rank_delta.{md,csv} after every job (also failed ones, also on SLURM nodes)
   # and at the end of the multirun; `kbr-aggregate SWEEP --write` does the same at any time.
   aggregate:
-    _target_: kbr.hydra_callbacks.AggregateSweep
+    _target_: kbr.sweep.callbacks.AggregateSweep
     metrics: [AbsRel, F-Score (10), "$\\delta_{.25}$"]   # the paper's Rank/Δ columns
     datasets: null          # null: every dataset with results (training evaluates data.eval.datasets)
     baseline: base

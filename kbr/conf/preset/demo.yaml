@@ -7,7 +7,7 @@ defaults:
   - override /trainer: cpu
 
 # Three departures from the paper recipe, for this scale only (96x160 frames, ~400 steps from
-# scratch; measured with benchmarks/learning.py, README "The main job"):
+# scratch; measured with benchmarks/learning.py, docs/demo.md):
 # - the corrected pixel conventions: the official warp normalises by W - 1, a zoom of half a pixel
 #   at the image borders, which here is as large as the motion of distant points and teaches the
 #   network to bring the sky close;

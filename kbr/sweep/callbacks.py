@@ -1,4 +1,4 @@
-"""Hydra callback: keep a multirun's Rank/Δ table up to date, whatever happens to its jobs.
+"""Hydra callbacks: one run folder per override set, and keep a multirun's Rank/Δ table up to date, whatever happens to its jobs.
 
 The table (``<sweep>/rank_delta.{md,csv}``) is rebuilt
 
@@ -14,10 +14,9 @@ the start, then COMPLETED or FAILED with the error), which the table's missing l
 """
 from __future__ import annotations
 
-import datetime as _dt
 import logging
 import os
-import socket
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -25,26 +24,17 @@ import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from kbr.aggregate import JOB_STATUS_FILE, PAPER_METRICS, atomic_write, discover_datasets, write_sweep_table
+from kbr.config import SWEPT_KEYS_FILE, swept_keys
+from kbr.io import atomic_write_text, is_writable_dir
+from kbr.sweep.runs import write_job_status
+from kbr.sweep.slurm import submit_after_sweep
+from kbr.sweep.table import PAPER_METRICS
+from kbr.sweep.write import sweep_lock, write_sweep_table
 from kbr.tracking import is_multirun
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AggregateSweep", "discover_datasets", "write_job_status"]
-
-
-def write_job_status(output_dir: str | Path, status: str, error: str | None = None) -> Path:
-    info = {"status": status, "host": socket.gethostname(),
-            "time": _dt.datetime.now().isoformat(timespec="seconds")}
-    for key, env in (("slurm_job_id", "SLURM_JOB_ID"), ("slurm_array_job_id", "SLURM_ARRAY_JOB_ID"),
-                     ("slurm_array_task_id", "SLURM_ARRAY_TASK_ID"), ("slurm_restart_count", "SLURM_RESTART_COUNT")):
-        if os.environ.get(env):
-            info[key] = os.environ[env]
-    if status == "RUNNING":
-        info["started"] = info["time"]
-    if error:
-        info["error"] = error[:2000]
-    return atomic_write(Path(output_dir) / JOB_STATUS_FILE, yaml.safe_dump(info, sort_keys=False))
+__all__ = ["AggregateSweep", "RecordSweptKeys"]
 
 
 class AggregateSweep(Callback):
@@ -124,9 +114,6 @@ class AggregateSweep(Callback):
         return {"project": logger.get("project") or "kbr", "entity": logger.get("entity")}
 
     def _submit_after(self, root: Path, config: DictConfig | None = None) -> None:
-        from kbr.aggregate import sweep_lock
-        from kbr.cli.aggregate import submit_after_sweep
-
         array_id = os.environ.get("SLURM_ARRAY_JOB_ID") or os.environ["SLURM_JOB_ID"]
         marker = root / ".submitit" / f"aggregate_after_{array_id}"
         with sweep_lock(root, self.lock_timeout):
@@ -135,22 +122,7 @@ class AggregateSweep(Callback):
             extra = ["--wandb"] if self.wandb_settings(config) else []
             cmd, out = submit_after_sweep(root, [array_id], extra, sbatch_args=self.sbatch_args)
             log.info("submitted the aggregation job %s (runs after SLURM job %s): %s", out, array_id, " ".join(cmd))
-            atomic_write(marker, " ".join(cmd) + "\n" + (out or ""))
-
-
-# --- one run folder per override set --------------------------------------------------------------
-SWEPT_KEYS_FILE = ".swept_keys"
-# Swept keys that already have their own folder level: the variant (from the experiment) and the seed.
-OWN_LEVEL_KEYS = {"seed", "experiment"}
-MAX_TAG_LEN = 80
-
-
-def swept_keys(task_overrides: list[str]) -> list[str]:
-    """Keys that a multirun's command line sweeps (``k=a,b``, ``k=range(...)``, ...)."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    parsed = OverridesParser.create().parse_overrides(list(task_overrides))
-    return [o.get_key_element().lstrip("+~") for o in parsed if o.is_sweep_override()]
+            atomic_write_text(marker, " ".join(cmd) + "\n" + (out or ""))
 
 
 class RecordSweptKeys(Callback):
@@ -160,10 +132,6 @@ class RecordSweptKeys(Callback):
     resume the first one's finished checkpoint."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        import sys
-
-        from kbr.io import is_writable_dir
-
         root = Path(config.hydra.sweep.dir)
         if not is_writable_dir(root):   # also False for a path under or at a file
             # The first thing a multirun writes: stop before any job starts, with one line.
@@ -171,29 +139,4 @@ class RecordSweptKeys(Callback):
                   "from KBR_LOG_DIR or outputs/); expected one this user can create and write to", file=sys.stderr)
             raise SystemExit(2)
         keys = swept_keys(OmegaConf.to_container(config.hydra.overrides.task))
-        atomic_write(root / SWEPT_KEYS_FILE, yaml.safe_dump(sorted(set(keys))))
-
-
-def run_tag(sweep_dir: str, task_overrides) -> str:
-    """``"k=v,k2=v2/"`` for this job's values of the swept keys other than seed and experiment (a
-    folder level between the variant and the seed), ``""`` when only those are swept. Long tags
-    become ``h<hash>`` (the full overrides are in the run's ``.hydra/overrides.yaml``)."""
-    f = Path(sweep_dir) / SWEPT_KEYS_FILE
-    if not f.is_file():
-        return ""
-    keys = {k for k in (yaml.safe_load(f.read_text()) or []) if k not in OWN_LEVEL_KEYS}
-    if not keys:
-        return ""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    parts = []
-    for o in OverridesParser.create().parse_overrides(list(task_overrides)):
-        key = o.get_key_element().lstrip("+~")
-        if key in keys:
-            parts.append(f"{key}={o.get_value_element_as_str()}")
-    tag = ",".join(sorted(parts)).replace("/", "_").replace(" ", "")
-    if len(tag) > MAX_TAG_LEN:
-        import hashlib
-
-        tag = "h" + hashlib.sha1(tag.encode()).hexdigest()[:10]
-    return f"{tag}/" if tag else ""
+        atomic_write_text(root / SWEPT_KEYS_FILE, yaml.safe_dump(sorted(set(keys))))
