@@ -110,6 +110,21 @@ def available_cpus() -> int:
     return max(1, n)
 
 
+def use_allocated_cpus() -> int:
+    """Cap torch's intra-op threads at :func:`available_cpus`; returns the thread count.
+
+    torch sizes its pool by the process's affinity, but a SLURM allocation without CPU binding
+    (``TaskPlugin=task/none``, common on small clusters) leaves every job the whole node: two 1-CPU
+    jobs sharing 2 cores then run 2 threads each, and the oversubscribed OpenMP pools made a smoke
+    training step 5x slower (measured). The allocation is the job's, not the node's."""
+    import torch
+
+    n = available_cpus()
+    if torch.get_num_threads() > n:
+        torch.set_num_threads(n)
+    return torch.get_num_threads()
+
+
 # ---------------------------------------------------------------------------------------------
 # .npz reading and writing
 # ---------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from kbr.config import CONFIG_DIR
+from kbr.io import use_allocated_cpus
 
 log = logging.getLogger("kbr.train")
 
@@ -41,6 +42,7 @@ def run(cfg: DictConfig) -> dict:
     from kbr.tracking import finish_run
 
     L.seed_everything(cfg.seed, workers=True)
+    use_allocated_cpus()
     torch.set_float32_matmul_precision(cfg.get("matmul_precision", "highest"))
     if torch.backends.cudnn.is_available():
         # AR-Aug changes the input shape every batch: autotuning would re-run for each new shape.

@@ -40,14 +40,28 @@ def _untracked(root: Path) -> set[str] | None:
     return {line[3:] for line in r.stdout.splitlines() if line.startswith("?? ")}
 
 
-@pytest.fixture(scope="session", autouse=True)
-def repository_left_clean():
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto``: one worker per CPU this job may use, at most 4 (the tests start processes of their own)."""
+    from kbr.io import available_cpus
+
+    return min(4, available_cpus())
+
+
+def pytest_sessionstart(session):
+    if not hasattr(session.config, "workerinput"):      # the controller (or a run without xdist)
+        session.config.kbr_untracked_before = _untracked(Path(__file__).resolve().parents[1])
+
+
+def pytest_sessionfinish(session, exitstatus):
     """No test (nor a job it submits, e.g. an sbatch log) leaves files in the checkout: runs and
-    data belong under outputs/ or data/ (ignored) or a temporary folder."""
-    root = Path(__file__).resolve().parents[1]
-    before = _untracked(root)
-    yield
-    if before is None:
+    data belong under outputs/ or data/ (ignored) or a temporary folder. Checked once every worker
+    has finished, so that another worker's file in the making is never mistaken for a leftover."""
+    before = getattr(session.config, "kbr_untracked_before", None)
+    if hasattr(session.config, "workerinput") or before is None:
         return
-    new = sorted(_untracked(root) - before)
-    assert not new, f"the test run left untracked files in the repository: {new}"
+    new = sorted(_untracked(Path(__file__).resolve().parents[1]) - before)
+    if new:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line(f"FAILED: the test run left untracked files in the repository: {new}", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

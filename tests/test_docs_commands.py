@@ -23,6 +23,26 @@ from docs_commands import EXCLUDED_NEEDS, ROOT, Command, documented_commands, sc
 COMMANDS = documented_commands()
 TEST_COMMAND = "python -m pytest -q"     # the README's test command: the suite itself, run by .ci/run
 TIMEOUT_S = 900
+# The command after which a file's checkout is checked (its last one that runs here).
+LAST_OF_FILE = {c.file: c.id for c in COMMANDS if not c.needs and c.code.strip() != TEST_COMMAND}
+SLURM_FILES = {c.file for c in COMMANDS if c.needs_slurm}
+
+
+def group_of(cmd: Command) -> str:
+    """xdist group: a file's commands run in order in one worker (they share its checkout and
+    variables); files that submit SLURM jobs share the "slurm" group with the SLURM tests, so that
+    one worker at a time uses the single-node cluster."""
+    return "slurm" if cmd.file in SLURM_FILES else f"docs:{cmd.file}"
+
+
+def first_run_of(cmd: Command) -> Command | None:
+    """For a usage comment of kbr/conf (a single stateless line): the same command earlier in the
+    documentation, when one exists in the same group. It ran there, in a fresh checkout, with its
+    promises checked: running it again proves nothing more and costs CI minutes."""
+    if not cmd.file.startswith("kbr/conf/"):
+        return None
+    return next((c for c in COMMANDS if c.code.strip() == cmd.code.strip() and not c.file.startswith("kbr/conf/")
+                 and group_of(c) == group_of(cmd) and not c.needs), None)
 
 
 class DocSession:
@@ -74,6 +94,7 @@ def docs_data(tmp_path_factory) -> Path:
 
 
 _SESSIONS: dict[str, DocSession] = {}
+_PASSED: set[str] = set()          # ids of the commands that ran and passed in this process
 
 
 @pytest.fixture
@@ -90,7 +111,7 @@ def skip_reason(cmd: Command) -> str | None:
     return None
 
 
-@pytest.mark.parametrize("cmd", COMMANDS, ids=[c.id for c in COMMANDS])
+@pytest.mark.parametrize("cmd", [pytest.param(c, id=c.id, marks=pytest.mark.xdist_group(group_of(c))) for c in COMMANDS])
 def test_documented_command(cmd: Command, doc_session: DocSession):
     if cmd.code.strip() == TEST_COMMAND:
         # Running the suite from inside itself would recurse: CI runs exactly this line.
@@ -99,6 +120,11 @@ def test_documented_command(cmd: Command, doc_session: DocSession):
         return
     if reason := skip_reason(cmd):
         pytest.skip(reason)
+    if (first := first_run_of(cmd)) is not None and first.id in _PASSED:
+        print(f"{cmd.id}: the same command as {first.id}, which ran and passed in its own fresh checkout")
+        if LAST_OF_FILE[cmd.file] == cmd.id:
+            assert_checkout_clean(cmd.file, doc_session)
+        return
     if cmd.needs_slurm:
         from slurm import require_slurm
 
@@ -112,17 +138,16 @@ def test_documented_command(cmd: Command, doc_session: DocSession):
     print(f"{cmd.id}: exit {r.returncode} in {time.time() - t0:.1f} s")
     assert r.returncode == 0, (f"{cmd.id} failed (exit {r.returncode}):\n{cmd.text}\n--- stdout ---\n{r.stdout[-3000:]}"
                                f"\n--- stderr ---\n{r.stderr[-5000:]}")
+    _PASSED.add(cmd.id)
+    if LAST_OF_FILE[cmd.file] == cmd.id:
+        assert_checkout_clean(cmd.file, doc_session)
 
 
-def test_documented_commands_left_their_checkouts_clean():
-    """Examples write under outputs/ (or data/), never into the repository: `git status` stays clean."""
-    assert _SESSIONS, "no documented command ran"
-    dirty = {}
-    for file, s in _SESSIONS.items():
-        out = subprocess.run(["git", "status", "--porcelain"], cwd=s.work, capture_output=True, text=True).stdout
-        if out.strip():
-            dirty[file] = out
-    assert not dirty, f"documented commands left files in the repository: {dirty}"
+def assert_checkout_clean(file: str, session: DocSession) -> None:
+    """Examples write under outputs/ (or data/), never into the repository: after a file's last
+    command, `git status` of its checkout is clean."""
+    out = subprocess.run(["git", "status", "--porcelain"], cwd=session.work, capture_output=True, text=True).stdout
+    assert not out.strip(), f"the commands of {file} left files in the repository:\n{out}"
 
 
 def test_skip_budget_and_report():

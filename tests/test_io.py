@@ -50,3 +50,20 @@ def test_atomic_output_keeps_the_suffix_when_asked_and_cleans_up(tmp_path):
     with atomic_output(tmp_path / "d.png", keep_suffix=True) as tmp:
         tmp.write_bytes(b"full")
     assert [p.name for p in tmp_path.iterdir()] == ["d.png"] and (tmp_path / "d.png").read_bytes() == b"full"
+
+
+def test_torch_threads_follow_the_slurm_allocation(monkeypatch):
+    import torch
+
+    from kbr.io import use_allocated_cpus
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        monkeypatch.setenv("SLURM_CPUS_PER_TASK", "1")
+        assert use_allocated_cpus() == 1 and torch.get_num_threads() == 1
+        monkeypatch.setenv("SLURM_CPUS_PER_TASK", "64")      # never more than the affinity allows
+        torch.set_num_threads(1)
+        assert use_allocated_cpus() == 1
+    finally:
+        torch.set_num_threads(before)

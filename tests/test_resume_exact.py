@@ -12,6 +12,8 @@ import torch
 
 from conftest import tiny_overrides
 
+pytestmark = pytest.mark.xdist_group("test_resume_exact")   # one worker: the uninterrupted reference run is built once
+
 REPO = Path(__file__).resolve().parent.parent
 TESTS = Path(__file__).resolve().parent
 

@@ -5,8 +5,12 @@ import sys
 import textwrap
 from datetime import datetime
 
+import pytest
+
 from slurm import (job_info, job_output, queue_job_ids, requeue, sbatch, slurm_cluster,  # noqa: F401
                    wait_for, wait_job, wait_state)
+
+pytestmark = pytest.mark.xdist_group("slurm")   # one xdist worker at a time on the single-node cluster
 
 
 def _seconds(hms: str) -> int:

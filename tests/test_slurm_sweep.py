@@ -19,6 +19,8 @@ import yaml
 from conftest import tiny_overrides
 from slurm import job_info, queue_job_ids, require_slurm, requeue, wait_for
 
+pytestmark = pytest.mark.xdist_group("slurm")   # one xdist worker at a time on the single-node cluster
+
 REPO = Path(__file__).resolve().parent.parent
 TESTS = Path(__file__).resolve().parent
 STEPS = 18   # 3 epochs x 6 batches (the tiny dataset has 6 full batches per epoch)

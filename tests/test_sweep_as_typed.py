@@ -59,6 +59,7 @@ def test_sweep_with_log_dir_from_another_directory_and_named_sweep(tmp_path):
     _check_sweep(elsewhere / "named")
 
 
+@pytest.mark.xdist_group("slurm")
 def test_sweep_on_slurm_as_typed(tmp_path):
     from slurm import require_slurm
 

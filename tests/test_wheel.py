@@ -38,6 +38,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+pytestmark = pytest.mark.xdist_group("test_wheel")   # one worker: the wheel is built and installed once
+
 REPO = Path(__file__).resolve().parent.parent
 PKG = REPO / "kbr"
 DATA_DIRS = ("conf", "data/splits", "reference")      # package data, every file of them

@@ -31,7 +31,7 @@ from kbr.eval.evaluate import DENSE_GROUPS, mean_metrics, write_results
 from kbr.eval.pool import MIN_IMAGES_FOR_POOL, map_images
 from kbr.eval.protocol import check_protocol, protocol_path
 from kbr.geometry import sigmoid_to_disp
-from kbr.io import available_cpus
+from kbr.io import available_cpus, use_allocated_cpus
 
 log = logging.getLogger("kbr.eval")
 
@@ -162,6 +162,7 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     from kbr.eval.predict import load_depth_net_and_config, predict_dataset, prediction_depth_range
 
     protocol = check_protocol(str(cfg.get("protocol", "official") or "official"))
+    use_allocated_cpus()
     export = cfg.get("export", None)
     if export not in (None, "challenge"):
         raise ValueError(f"export={export}: expected 'challenge' or null")
