@@ -41,12 +41,11 @@ def _untracked(root: Path) -> set[str] | None:
 
 
 def pytest_xdist_auto_num_workers(config) -> int:
-    """``-n auto``: one worker more than the CPUs this job may use, at most 4. Measured on 2 cores: with
-    2 workers the CPUs were busy 1.2 of the time on average (the tests wait on SLURM, on time limits
-    and on the processes they start), so a third one fills the gaps."""
+    """``-n auto``: one worker per CPU this job may use, at most 4 (the tests start processes of their
+    own). On 2 cores a third worker made the run no faster (958 s against 942 s): every test got slower."""
     from kbr.io import available_cpus
 
-    return min(4, available_cpus() + 1)
+    return min(4, available_cpus())
 
 
 def pytest_sessionstart(session):
