@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import os
 import zipfile
 from pathlib import Path
@@ -187,3 +188,19 @@ class CheckpointOnSignal(L.Callback):
             previous(signum, frame)
         elif previous != _signal.SIG_IGN:
             os.kill(os.getpid(), signum)
+
+
+class BatchPlanLog(L.Callback):
+    """One line at the start of training: the global batch and how it is made, the optimiser steps
+    per epoch and the world size (a changed cluster shape shows in the log, not in the curves)."""
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        if not trainer.is_global_zero:
+            return
+        dm, acc = trainer.datamodule, int(trainer.accumulate_grad_batches)
+        per = int(getattr(dm, "batch_size", 0) or 0)
+        batches = trainer.num_training_batches
+        steps = math.ceil(batches / acc) if math.isfinite(batches) else "?"
+        log.info("global batch %d = %d per device x %d device(s) x %d node(s) x %d accumulation; %s optimiser "
+                 "steps per epoch; world size %d", per * trainer.num_devices * trainer.num_nodes * acc, per,
+                 trainer.num_devices, trainer.num_nodes, acc, steps, trainer.world_size)

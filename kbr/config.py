@@ -23,6 +23,8 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("kbr.run_tag", run_tag)
     if not OmegaConf.has_resolver("kbr.slurm_gpus"):
         OmegaConf.register_new_resolver("kbr.slurm_gpus", slurm_gpus)
+    if not OmegaConf.has_resolver("kbr.slurm_mem"):
+        OmegaConf.register_new_resolver("kbr.slurm_mem", lambda per_device, devices: int(per_device) * slurm_tasks(devices))
     if not OmegaConf.has_resolver("kbr.slurm_tasks"):
         OmegaConf.register_new_resolver("kbr.slurm_tasks", slurm_tasks)
     if not OmegaConf.has_resolver("kbr.smoke"):

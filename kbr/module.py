@@ -70,8 +70,16 @@ class KBRModule(L.LightningModule):
         torch.set_rng_state(st["torch"])
         np.random.set_state(st["numpy"])
         random.setstate(st["python"])
-        if st.get("cuda") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(st["cuda"])
+        cuda = st.get("cuda")
+        if cuda is not None and torch.cuda.is_available():
+            # A checkpoint of a 4-GPU process resumed where fewer (or more) GPUs are visible: restore
+            # the streams of the devices both have (torch's set_rng_state_all would raise IndexError).
+            n = torch.cuda.device_count()
+            if len(cuda) != n:
+                log.warning("the checkpoint holds CUDA RNG states of %d device(s), this process sees %d: "
+                            "restoring the first %d", len(cuda), n, min(len(cuda), n))
+            for i, state in enumerate(cuda[:n]):
+                torch.cuda.set_rng_state(state, i)
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         # The resolved training config travels with the weights: kbr-eval rebuilds the nets from it.

@@ -84,18 +84,65 @@ def slurm_plugins(cfg: DictConfig) -> list:
         raise ValueError(f"slurm_requeue must be 'submitit' or 'lightning', got '{owner}'")
     if not SLURMEnvironment.detect():
         return []
+    check_slurm_tasks(cfg.trainer.get("devices", 1), os.environ)
     return [SLURMEnvironment(auto_requeue=owner == "lightning")]
+
+
+def check_slurm_tasks(devices, environ) -> None:
+    """Lightning's SLURM environment takes the world size from SLURM's task count: with
+    ``--ntasks-per-node=1`` and ``trainer.devices=4`` the run would silently train on one device."""
+    tasks = environ.get("SLURM_NTASKS_PER_NODE") or environ.get("SLURM_TASKS_PER_NODE", "").split("(")[0]
+    if not str(tasks).isdigit():
+        nodes = int(environ.get("SLURM_JOB_NUM_NODES") or environ.get("SLURM_NNODES") or 1)
+        total = environ.get("SLURM_NTASKS", "")
+        tasks = int(total) // max(nodes, 1) if total.isdigit() else None
+    if tasks is None or devices in (None, "auto", -1, "-1"):
+        return
+    wanted = len(devices) if isinstance(devices, (list, tuple)) else int(devices)
+    if int(tasks) != wanted:
+        raise ValueError(f"SLURM started {tasks} task(s) per node but trainer.devices={devices}: Lightning runs one "
+                         f"task per device; submit with --ntasks-per-node={wanted} (hydra/launcher=slurm does), or "
+                         f"set trainer.devices={tasks}")
+
+
+def split_global_batch(global_batch: int, world: int, preferred: int) -> tuple[int, int]:
+    """(per-device batch, gradient accumulation) with per-device x world x accumulation == global_batch,
+    the per-device batch as large as it can be up to ``preferred``; ValueError naming the device counts
+    that work when ``world`` does not divide ``global_batch``."""
+    if global_batch < 1 or world < 1 or preferred < 1:
+        raise ValueError(f"global_batch={global_batch}, world size {world}, data.batch_size={preferred}: all must be >= 1")
+    if global_batch % world:
+        fits = [d for d in range(1, global_batch + 1) if global_batch % d == 0]
+        raise ValueError(f"global_batch={global_batch} cannot be split over {world} devices (trainer.devices x "
+                         f"trainer.num_nodes): use {', '.join(map(str, fits))} devices, or global_batch=null and your own "
+                         "data.batch_size and trainer.accumulate_grad_batches")
+    per_rank = global_batch // world
+    batch = max(d for d in range(1, min(preferred, per_rank) + 1) if per_rank % d == 0)
+    return batch, per_rank // batch
+
+
+def apply_global_batch(global_batch, trainer, datamodule) -> None:
+    """``global_batch`` (preset=paper: 8, the paper's 4 x 2 accumulation): the per-device batch and the
+    accumulation follow the world size, so 1, 2, 4 or 8 GPUs optimise the same way (same samples per
+    step, same steps per epoch). None: the configured batch size and accumulation stay."""
+    if global_batch is None:
+        return
+    world = int(trainer.num_devices) * int(trainer.num_nodes)
+    batch, accumulate = split_global_batch(int(global_batch), world, int(datamodule.batch_size))
+    datamodule.batch_size, trainer.accumulate_grad_batches = batch, accumulate
 
 
 def fit_and_evaluate(cfg: DictConfig, model, datamodule, logger, out_dir: Path, resume: str | None) -> dict:
     from hydra.utils import instantiate
 
+    from kbr.callbacks import BatchPlanLog
     from kbr.eval.evaluate import evaluate_network, write_results
 
     callbacks = [instantiate(c) for c in cfg.get("callbacks", {}).values() if c is not None]
     plugins = [instantiate(p) for p in cfg.trainer.get("plugins", [])] + slurm_plugins(cfg)
-    trainer = instantiate(cfg.trainer, logger=logger, callbacks=callbacks, plugins=plugins,
+    trainer = instantiate(cfg.trainer, logger=logger, callbacks=[*callbacks, BatchPlanLog()], plugins=plugins,
                           default_root_dir=str(out_dir))
+    apply_global_batch(cfg.get("global_batch"), trainer, datamodule)
     if logger:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
     # Our own checkpoints hold RNG states and the run config, not only tensors.

@@ -35,16 +35,6 @@ def group_of(cmd: Command) -> str:
     return "slurm" if cmd.file in SLURM_FILES else f"docs:{cmd.file}"
 
 
-def first_run_of(cmd: Command) -> Command | None:
-    """For a usage comment of kbr/conf (a single stateless line): the same command earlier in the
-    documentation, when one exists in the same group. It ran there, in a fresh checkout, with its
-    promises checked: running it again proves nothing more and costs CI minutes."""
-    if not cmd.file.startswith("kbr/conf/"):
-        return None
-    return next((c for c in COMMANDS if c.code.strip() == cmd.code.strip() and not c.file.startswith("kbr/conf/")
-                 and group_of(c) == group_of(cmd) and not c.needs), None)
-
-
 class DocSession:
     """One documentation file's working copy, environment and progress."""
 
@@ -94,7 +84,6 @@ def docs_data(tmp_path_factory) -> Path:
 
 
 _SESSIONS: dict[str, DocSession] = {}
-_PASSED: set[str] = set()          # ids of the commands that ran and passed in this process
 
 
 @pytest.fixture
@@ -120,11 +109,6 @@ def test_documented_command(cmd: Command, doc_session: DocSession):
         return
     if reason := skip_reason(cmd):
         pytest.skip(reason)
-    if (first := first_run_of(cmd)) is not None and first.id in _PASSED:
-        print(f"{cmd.id}: the same command as {first.id}, which ran and passed in its own fresh checkout")
-        if LAST_OF_FILE[cmd.file] == cmd.id:
-            assert_checkout_clean(cmd.file, doc_session)
-        return
     if cmd.needs_slurm:
         from slurm import require_slurm
 
@@ -138,7 +122,6 @@ def test_documented_command(cmd: Command, doc_session: DocSession):
     print(f"{cmd.id}: exit {r.returncode} in {time.time() - t0:.1f} s")
     assert r.returncode == 0, (f"{cmd.id} failed (exit {r.returncode}):\n{cmd.text}\n--- stdout ---\n{r.stdout[-3000:]}"
                                f"\n--- stderr ---\n{r.stderr[-5000:]}")
-    _PASSED.add(cmd.id)
     if LAST_OF_FILE[cmd.file] == cmd.id:
         assert_checkout_clean(cmd.file, doc_session)
 

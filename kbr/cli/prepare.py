@@ -1,12 +1,5 @@
-"""`kbr-prepare slowtv`: one-off conversion of a SlowTV root's PNG frames to JPEG.
-
-Decoding 720p PNGs is the usual bottleneck of SS-MDE training (benchmarks/decode.py: about 56
-frames/s per worker for PNG + resize against about 300 for a reduced JPEG decode). The converted
-root keeps the layout (splits, categories, per-sequence intrinsics) with ``<seq>/<frame>.jpg``
-frames; train on it with ``data.dataset.ext=.jpg``. Frames keep their native size by default:
-training loads full-resolution frames (AR-Aug crops and resizes them in the workers). ``--shape``
-resizes them once instead, with the intrinsics rescaled to match.
-"""
+"""kbr-prepare slowtv: a one-off conversion of a SlowTV root's PNG frames to JPEG, about 5x faster to
+decode in training (kbr/data/prepare.py says why and how). Train on the copy with data.dataset.ext=.jpg."""
 from __future__ import annotations
 
 import argparse

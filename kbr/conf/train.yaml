@@ -34,6 +34,10 @@ resume: true          # resume from <output_dir>/checkpoints/last.ckpt when it e
 ckpt_path: null
 init_from: null       # weights-only start from a kbr or official KBR checkpoint (fine-tuning); the optimiser starts fresh
 checkpoint_every_n_steps: 50     # also refresh last.ckpt every N optimizer steps (preset=paper: 1000)
+# Samples per optimiser step over all devices (per-device batch x devices x nodes x accumulation): when
+# set, data.batch_size (the largest per-device batch to use) and trainer.accumulate_grad_batches follow
+# the world size (kbr.train.split_global_batch); null: both stay as configured. preset=paper: 8.
+global_batch: null
 matmul_precision: highest
 # Who requeues a SLURM job that is preempted or hits its time limit: submitit (hydra/launcher=slurm,
 # it answers SIGUSR2 with a requeue; Lightning's auto-requeue is off) or lightning (plain sbatch

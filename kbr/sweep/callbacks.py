@@ -34,7 +34,18 @@ from kbr.tracking import is_multirun
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AggregateSweep", "RecordSweptKeys"]
+__all__ = ["AggregateSweep", "RecordSweptKeys", "is_global_rank_zero"]
+
+
+def is_global_rank_zero(environ=os.environ) -> bool:
+    """False in the other tasks of a multi-task SLURM job (one task per DDP rank, each running the
+    Hydra job and so its callbacks) and in DDP ranks > 0: only rank 0 writes the job status, the
+    table and the W&B summary, once, when its own job (evaluation included) is done."""
+    for key in ("RANK", "SLURM_PROCID"):
+        value = environ.get(key, "")
+        if value.isdigit():
+            return int(value) == 0
+    return True
 
 
 class AggregateSweep(Callback):
@@ -57,7 +68,7 @@ class AggregateSweep(Callback):
 
     # --- Hydra hooks ---------------------------------------------------------------------------
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
-        if not is_multirun(OmegaConf.select(config, "hydra.mode")):
+        if not is_multirun(OmegaConf.select(config, "hydra.mode")) or not is_global_rank_zero():
             return
         try:
             write_job_status(config.hydra.runtime.output_dir, "RUNNING")
@@ -67,7 +78,7 @@ class AggregateSweep(Callback):
             log.warning("could not record the job status: %s", e)
 
     def on_job_end(self, config: DictConfig, job_return: Any = None, **kwargs: Any) -> None:
-        if not is_multirun(OmegaConf.select(config, "hydra.mode")):
+        if not is_multirun(OmegaConf.select(config, "hydra.mode")) or not is_global_rank_zero():
             return
         root = Path(config.hydra.sweep.dir)
         try:

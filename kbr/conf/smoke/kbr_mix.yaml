@@ -14,3 +14,5 @@ data:
   ref_shape: [64, 96]
   batch_size: 2
   num_workers: 0
+# The paper's accumulation of 2 (preset=paper: global_batch 8 at batch 4) at the smoke's batch of 2.
+global_batch: 4

@@ -22,7 +22,7 @@ nodes: ${trainer.num_nodes}
 tasks_per_node: ${kbr.slurm_tasks:${trainer.devices}}               # one task per device (DDP ranks)
 gpus_per_node: ${kbr.slurm_gpus:${trainer.accelerator},${trainer.devices}}
 cpus_per_task: ${oc.select:smoke.slurm.cpus_per_task,10}   # data.num_workers (8 at paper scale) + the training process + 1
-mem_gb: ${oc.select:smoke.slurm.mem_gb,64}
+mem_gb: ${kbr.slurm_mem:${oc.select:smoke.slurm.mem_gb,64},${trainer.devices}}   # per device, x the devices of a node
 array_parallelism: 18       # the whole leave-one-out grid (6 variants x 3 seeds) at once
 # Shell lines run before the job. The first two preload tcmalloc (kbr/allocator.sh; the P1 training step
 # 1.76 s against 2.09-2.50 s with glibc malloc; KBR_ALLOCATOR=glibc|jemalloc at submission picks another,
