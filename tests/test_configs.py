@@ -57,7 +57,11 @@ def test_paper_preset_resolves_to_the_official_recipe():
     # Optimiser and schedule: AdamW 1e-4 / 1e-3, x0.1 -> x1 over 4 epochs, x0.1 from epoch 40, per epoch.
     assert (m.lr, m.weight_decay) == (1e-4, 1e-3)
     assert dict(m.scheduler) == {"interval": "epoch", "warmup": 4, "warmup_start": 0.1, "step_size": 40, "gamma": 0.1}
-    assert (t.max_epochs, t.accumulate_grad_batches, t.precision, t.accelerator) == (60, 2, 32, "gpu")
+    assert (t.max_epochs, t.precision, t.accelerator) == (60, 32, "gpu")
+    # The official batch 4 x 2 accumulated on one GPU, derived from the global batch at start.
+    from kbr.train import split_global_batch
+
+    assert cfg.global_batch == 8 and split_global_batch(cfg.global_batch, 1, cfg.data.batch_size) == (4, 2)
     assert t.limit_val_batches == 200 and cfg.checkpoint_every_n_steps == 1000
     # Data: the 30k/15k/15k mix, batch 4, full-resolution frames, AR-Aug p = 0.7 in a 384x640 budget.
     assert d.name == "kbr_mix" and d.batch_size == 4 and dict(d.samples_per_epoch) == {
