@@ -204,7 +204,8 @@ def sampling_grid(depth: Tensor, K: Tensor, T: Tensor, convention: str = "offici
     the depth in the support camera (..., H, W). See ``warp_image`` for the two conventions.
     """
     h, w = depth.shape[-2:]
-    cam = T[..., :3, :3] @ unproject(depth, torch.linalg.inv(K)) + T[..., :3, 3:]
+    # inv_ex: the same inverse as linalg.inv without its singularity check, a device->host sync per call.
+    cam = T[..., :3, :3] @ unproject(depth, torch.linalg.inv_ex(K).inverse) + T[..., :3, 3:]
     z = cam[..., 2:3, :]
     if check_convention(convention) == "official":
         # Divides x, y and z by max(z, 0.1) and keeps K @ (.) undivided below z = 0.1.

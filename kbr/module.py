@@ -117,8 +117,8 @@ class KBRModule(L.LightningModule):
         and their prediction inverted (the automotive convention).
         """
         b, n = supports.shape[:2]
-        backward = [bool((offsets[:, j] < 0).all()) for j in range(n)]
-        flip = [self.hparams.fwd_pose and bk for bk in backward]
+        # Reading the offsets is a device->host sync: only the forward-pose ablation needs them.
+        flip = [bool((offsets[:, j] < 0).all()) for j in range(n)] if self.hparams.fwd_pose else [False] * n
         first = torch.cat([supports[:, j] if flip[j] else target for j in range(n)])
         second = torch.cat([target if flip[j] else supports[:, j] for j in range(n)])
         T, K = self.pose_net(first, second)
@@ -182,7 +182,9 @@ class KBRModule(L.LightningModule):
             # The dataset K is only a reference here (never used when learning K).
             rel = (K[:, 0, 0] / batch["K"][:, 0, 0] - 1).abs().mean()
             self.log("K/fx_rel_err", rel, prog_bar=True, batch_size=bs)
-        self.log("lr", self.optimizers().param_groups[0]["lr"], batch_size=bs)
+        if self.global_step % max(1, self.trainer.log_every_n_steps) == 0:
+            # A Python float becomes a device tensor in self.log: a blocking copy, so only when logged.
+            self.log("lr", self.optimizers().param_groups[0]["lr"], batch_size=bs)
         every = self.hparams.log_images_every_n_steps
         if every and self.global_step % every == 0 and self.global_rank == 0:
             self.log_panel(batch["imgs"][:, 0], out["disp"], out["mask"])

@@ -45,7 +45,7 @@ def run(cfg: DictConfig) -> dict:
     use_allocated_cpus()
     torch.set_float32_matmul_precision(cfg.get("matmul_precision", "highest"))
     if torch.backends.cudnn.is_available():
-        # AR-Aug changes the input shape every batch: autotuning would re-run for each new shape.
+        # Off unless the trainer turns it on (trainer.benchmark; preset=paper: on, as the official code).
         torch.backends.cudnn.benchmark = False
     out_dir = Path(cfg.paths.output_dir)
     # AR-Aug is drawn by the training batch sampler and applied in the data-loader workers.

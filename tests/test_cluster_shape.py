@@ -126,3 +126,42 @@ def test_same_optimisation_on_1_2_and_4_processes(world, data_of_24, tmp_path):
     assert "24 training samples" in r.stdout + r.stderr
     ck = torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     assert ck["global_step"] == steps == 3, (ck["global_step"], steps)
+
+
+def test_a_training_step_reads_the_device_once(tiny_synthetic, tmp_path, monkeypatch):
+    """Host reads of tensor values (``bool()``, ``.item()``, ``.tolist()``) in one training step with the
+    forward-pose toggle off: only the finite-loss check (on CUDA each such read waits for the GPU). The
+    step also logs no Python float (which becomes a blocking host-to-device copy) outside logging steps."""
+    from hydra.utils import instantiate
+
+    from conftest import tiny_overrides
+    from kbr.config import compose_config
+
+    cfg = compose_config(tiny_overrides(tiny_synthetic, tmp_path), tmp_path)
+    dm = instantiate(cfg.data, _partial_=True)(ar_aug=instantiate(cfg.aug.aspect_ratio))
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    model = instantiate(cfg.model, **cfg.loss)
+
+    class Trainer:     # what training_step reads of its trainer
+        log_every_n_steps, global_step = 50, 7
+
+        class strategy:
+            @staticmethod
+            def reduce_boolean_decision(decision, all=True):
+                return decision
+
+    monkeypatch.setattr(type(model), "trainer", property(lambda self: Trainer), raising=False)
+    monkeypatch.setattr(type(model), "global_step", property(lambda self: 7), raising=False)
+    monkeypatch.setattr(model, "optimizers", lambda: type("Opt", (), {"param_groups": [{"lr": 1e-4}]})())
+    logged = []
+    monkeypatch.setattr(model, "log", lambda name, value, **k: logged.append((name, value)))
+    monkeypatch.setattr(model, "log_dict", lambda d, **k: logged.extend(d.items()))
+    reads = []
+    for name in ("__bool__", "item", "tolist"):
+        orig = getattr(torch.Tensor, name)
+        monkeypatch.setattr(torch.Tensor, name, lambda self, *a, _o=orig, _n=name, **k: (reads.append(_n), _o(self, *a, **k))[1])
+    assert model.hparams.fwd_pose is False
+    model.training_step(batch, 0)
+    assert reads == ["__bool__"], reads
+    assert all(isinstance(v, torch.Tensor) for _, v in logged), [n for n, v in logged if not isinstance(v, torch.Tensor)]

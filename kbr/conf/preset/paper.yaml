@@ -11,5 +11,8 @@ defaults:
 # The official batch of 8 (4 per GPU x 2 accumulated, official default.yaml) on any cluster shape: 4 x 2
 # on 1 GPU, 4 x 1 on 2, 2 x 1 on 4, 1 x 1 on 8; other device counts stop with the ones that work.
 global_batch: 8
+trainer:
+  # Official: cudnn.benchmark on. AR-Aug gives ~21 distinct input shapes, each autotuned once, then reused.
+  benchmark: true
 matmul_precision: high          # official cfg: TF32 matmuls on Ampere and newer GPUs
 checkpoint_every_n_steps: 1000   # about every 10 minutes on one GPU: requeued jobs lose little

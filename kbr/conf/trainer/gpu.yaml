@@ -12,6 +12,6 @@ log_every_n_steps: 50
 num_sanity_val_steps: 0
 limit_val_batches: 200
 gradient_clip_val: null
-benchmark: false         # AR-Aug changes the input shape every batch
+benchmark: false         # cudnn autotuning per input shape; preset=paper turns it on (official)
 plugins:
   - _target_: kbr.callbacks.AtomicCheckpointIO
