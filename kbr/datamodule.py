@@ -14,6 +14,22 @@ from kbr.data.sampler import GroupedBatchSampler
 log = logging.getLogger(__name__)
 
 
+# Signals a cluster sends to every process of a job: SLURM's SIGTERM before a requeue, preemption or
+# scancel, the time-limit warning (SIGUSR2 for submitit, SIGUSR1 for Lightning's own requeue).
+CLUSTER_SIGNALS = ("SIGTERM", "SIGUSR1", "SIGUSR2")
+
+
+def leave_cluster_signals_to_the_main_process(worker_id: int) -> None:
+    """DataLoader ``worker_init_fn``: a worker ignores the job-wide signals. Killed by them, it made the
+    main process raise "DataLoader worker ... is killed by signal: Terminated", and submitit recorded a
+    job failure instead of a requeue; the main process checkpoints and exits, and the workers go with it."""
+    import signal
+
+    for name in CLUSTER_SIGNALS:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+
+
 class ResumableDataLoader(DataLoader):
     """A DataLoader whose position travels in Lightning checkpoints (Lightning saves ``state_dict()``
     of stateful loaders and calls ``load_state_dict`` before iterating again).
@@ -115,7 +131,8 @@ class VideoDataModule(L.LightningDataModule):
             epoch=self._epoch if train and self.trainer else None,
             # Its own generator: creating an iterator never draws from the global RNG, which a
             # resumed run restores from the checkpoint.
-            generator=torch.Generator().manual_seed(self.seed))
+            generator=torch.Generator().manual_seed(self.seed),
+            worker_init_fn=leave_cluster_signals_to_the_main_process if workers > 0 else None)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader(self.train_set, train=True)

@@ -27,8 +27,9 @@ STEPS = 18   # 3 epochs x 6 batches (the tiny dataset has 6 full batches per epo
 
 
 def _train_overrides(data: Path) -> list[str]:
-    ov = [o for o in tiny_overrides(data, Path("unused")) if not o.startswith(("hydra.run.dir", "logger="))]
-    return [*ov, "logger=none", "trainer.deterministic=true", "trainer.max_epochs=3", "+trainer.limit_train_batches=6",
+    # One data-loader worker, as users run: SLURM signals every process of the job, workers included.
+    ov = [o for o in tiny_overrides(data, Path("unused")) if not o.startswith(("hydra.run.dir", "logger=", "data.num_workers"))]
+    return [*ov, "data.num_workers=1", "logger=none", "trainer.deterministic=true", "trainer.max_epochs=3", "+trainer.limit_train_batches=6",
             "checkpoint_every_n_steps=2"]
 
 
