@@ -2,7 +2,8 @@
 """Training data-loading throughput at the paper's sizes, through the real dataset classes.
 
     python benchmarks/data_loading.py [--cases slowtv_jpg slowtv_png kitti_png mannequin_jpg]
-                                      [--workers 1 2] [--batches 12] [--gpu-step-s 0.25] [--json] [--quick]
+                                      [--workers 1 2] [--batches 12] [--gpu-step-s 0.25]
+                                      [--jitter-order network|native] [--json] [--quick]
 
 Each case stores fixture frames in the dataset's own on-disk layout and loads them with its real class,
 exactly as ``data=kbr_mix`` with AR-Aug (conf/data/kbr_mix.yaml, conf/aug/default.yaml, preset=paper):
@@ -13,7 +14,8 @@ exactly as ``data=kbr_mix`` with AR-Aug (conf/data/kbr_mix.yaml, conf/aug/defaul
     mannequin_jpg  MannequinDataset, 720x1280 JPEG with calibration.txt, load 720x1280
 
 with randomised supports (SlowTV natural +-1..5, driving +-1; Mannequin 1..5; KITTI +-1), flip + colour
-jitter ``PhotometricAug(p_flip=0.5, p_jitter=0.5)``, ``AspectRatioAug(ref_shape=(384, 640), p=0.7)``
+jitter ``PhotometricAug(p_flip=0.5, p_jitter=0.5)`` (after AR-Aug, at the network size; ``--jitter-order native``:
+on the loaded frames, the official order), ``AspectRatioAug(ref_shape=(384, 640), p=0.7)``
 drawn once per batch by the datamodule's ``GroupedBatchSampler(item_seeds=True, ar_aug=..., shapes=...)``
 (batches of 4, every item an independent draw as the official loaders) and applied in the workers, and a
 torch ``DataLoader(batch_sampler=...)`` with ``num_workers`` in ``--workers``. A sample is one target and
@@ -24,9 +26,9 @@ Reported per case:
 - ``split``: one sample's time, measured in this process with one torch thread (what a worker has):
   ``decode`` (cv2.imread + BGR->RGB), ``resize`` (PIL bilinear to the load shape: a no-op for 720p
   frames loaded at 720p), ``to_float_flip`` (uint8 -> float tensors and the flip), ``jitter`` (kornia
-  ColorJiggle, on half of the samples), ``ar_aug`` (AR crop + bilinear resize of the clean and jittered
-  frames), ``other`` (support-file checks, intrinsics, stacking the frames, concatenating the clean and
-  jittered frames for AR-Aug);
+  ColorJiggle, on half of the samples), ``ar_aug`` (AR crop + bilinear resize of the clean frames, and
+  of the jittered ones under ``--jitter-order native``), ``other`` (support-file checks, intrinsics,
+  stacking the frames, concatenating the clean and jittered frames for AR-Aug);
 - ``loader``: samples/s delivered by the DataLoader to a main process that does nothing else, in total and
   per worker, over ``--batches`` batches after the first one (whose wait, ``first_batch_s``, holds the
   worker start-up);
@@ -208,7 +210,7 @@ def ensure_fixture(cache: Path, dataset: str, texture: str) -> Path:
 
 
 # --- datasets, sampler, loader as the datamodule builds them -------------------------------------
-def build_dataset(case: str, root: Path):
+def build_dataset(case: str, root: Path, jitter_after_ar_aug: bool = True):
     """The case's dataset class with the kbr_mix settings (AR-Aug on: full-resolution load shapes)."""
     from kbr.augment import AspectRatioAug, PhotometricAug
     from kbr.data.base import SlowTVDataset
@@ -217,7 +219,8 @@ def build_dataset(case: str, root: Path):
 
     spec = CASES[case]
     common = dict(shape=spec["load"], val_shape=(384, 640), convention="official", randomize_supports=True,
-                  augment=PhotometricAug(p_flip=0.5, p_jitter=0.5, convention="official"), name=spec["dataset"])
+                  augment=PhotometricAug(p_flip=0.5, p_jitter=0.5, jitter_after_ar_aug=jitter_after_ar_aug,
+                                         convention="official"), name=spec["dataset"])
     if spec["dataset"] == "slow_tv":
         ds = SlowTVDataset(root, split="all", mode="train", ext=spec["ext"],
                            max_offset={"natural": 5, "underwater": 5, "driving": 1}, **common)
@@ -303,14 +306,13 @@ def instrumented(ds, timer: Timer):
     base.resize_image = timer.wrap("resize", base.resize_image)
     aug = ds.augment
     aug.jiggle = timer.wrap("jitter", aug.jiggle)          # instance attributes shadow the methods
-    ds.augment = timer.wrap("photometric", aug)
+    aug.flip_and_draw = timer.wrap("to_float_flip", aug.flip_and_draw)
     ds.ar_aug.apply = timer.wrap("ar_aug", ds.ar_aug.apply)
     try:
         yield
     finally:
         base.read_image, base.resize_image = saved
-        del aug.jiggle, ds.ar_aug.apply
-        ds.augment = aug
+        del aug.jiggle, aug.flip_and_draw, ds.ar_aug.apply
 
 
 def sample_split(ds, n_samples: int) -> dict:
@@ -332,9 +334,7 @@ def sample_split(ds, n_samples: int) -> dict:
     finally:
         torch.set_num_threads(threads)
     t = timer.t
-    split = {"decode": t.get("decode", 0.0), "resize": t.get("resize", 0.0), "jitter": t.get("jitter", 0.0),
-             "ar_aug": t.get("ar_aug", 0.0)}
-    split["to_float_flip"] = t.get("photometric", 0.0) - split["jitter"]
+    split = {k: t.get(k, 0.0) for k in SPLIT_KEYS if k != "other"}
     split["other"] = sum(totals) - sum(split.values())
     ms = {k: 1000 * split[k] / len(keys) for k in SPLIT_KEYS}
     return {"split_ms": ms, "sample_ms": 1000 * statistics.mean(totals),
@@ -431,6 +431,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="where the fixture frames are made once (default: <tmp>/kbr_bench_data_loading)")
     p.add_argument("--quick", action="store_true",
                    help="smoke test: noise texture, slowtv_jpg, 1 worker, 1 batch, 1 split sample (default: off)")
+    p.add_argument("--jitter-order", choices=("network", "native"), default="network",
+                   help="colour jitter after AR-Aug at the network size (the default) or on the loaded frames "
+                        "(the official order: data.augment.jitter_after_ar_aug=false)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object after the tables")
     p.add_argument("--out", type=Path, help="also write the JSON to this file (default: none)")
     args = p.parse_args(argv)
@@ -446,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = []
     for case in args.cases:
         root = ensure_fixture(args.cache_dir, CASES[case]["dataset"], args.texture)
-        ds = build_dataset(case, root)
+        ds = build_dataset(case, root, args.jitter_order == "network")
         res = {"case": case, "dataset": type(ds).__name__, "format": CASES[case]["ext"][1:],
                "native_shape": list(CASES[case]["native"]), "load_shape": list(CASES[case]["load"]),
                "frame_kb": frame_kb(ds), "items": len(ds)}
@@ -458,6 +461,7 @@ def main(argv: list[str] | None = None) -> int:
 
     result = {"config": {"texture": args.texture, "batch_size": BATCH_SIZE, "frames_per_sample": FRAMES_PER_SAMPLE,
                          "ref_shape": list(REF_SHAPE), "ar_aug_p": 0.7, "p_flip": 0.5, "p_jitter": 0.5,
+                         "jitter_order": args.jitter_order,
                          "workers": args.workers, "batches": args.batches, "cpus": os.cpu_count(),
                          "load_average": list(os.getloadavg()), "torch": torch.__version__, "opencv": cv2.__version__},
               "cases": cases, "gpu": gpu_arithmetic(cases, step_s, measured)}

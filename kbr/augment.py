@@ -149,7 +149,12 @@ class PhotometricAug:
     its supports. The jittered copy feeds the networks; the losses use the clean images.
 
     The jitter is kornia's ``ColorJiggle`` with the official ranges (additive brightness, contrast,
-    saturation and hue factors, in a random order).
+    saturation and hue factors, in a random order). Each of its steps is a per-pixel colour map, so
+    ``jitter_after_ar_aug=True`` (the default) applies it after AR-Aug's crop and resize, to the
+    frames at the network's size: about 4x fewer pixels than 720p frames, and the distribution of
+    the network's input equal to the official order's within resampling noise
+    (docs/notes/2026-12-21-jitter-order.md). ``False`` jitters the loaded frames, as the official
+    loader. Either way the draws (flip, jitter, its seed) are the same, in the same order.
     """
 
     p_flip: float = 0.5
@@ -158,6 +163,7 @@ class PhotometricAug:
     contrast: float = 0.2
     saturation: float = 0.2
     hue: float = 0.1
+    jitter_after_ar_aug: bool = True
     convention: str = "official"
 
     def __post_init__(self):
@@ -186,17 +192,23 @@ class PhotometricAug:
             torch.manual_seed(seed)
             return self._jiggle(x)
 
-    def __call__(self, imgs: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> tuple[Tensor, Tensor, Tensor]:
-        """imgs (N, H, W, 3) uint8 [target, supports...] -> clean (N, 3, H, W), jittered, K."""
+    def flip_and_draw(self, imgs: np.ndarray, K: np.ndarray,
+                      rng: np.random.Generator) -> tuple[Tensor, Tensor, int | None]:
+        """imgs (N, H, W, 3) uint8 -> (N, 3, H, W) float frames, flipped or not, their K, and the
+        seed of the jitter to apply (None: no jitter)."""
         x = torch.from_numpy(np.ascontiguousarray(imgs)).permute(0, 3, 1, 2).float() / 255
         K = torch.from_numpy(K).float()
         if rng.random() < self.p_flip:
             x = x.flip(-1)
             K = flip_intrinsics(K, x.shape[-1], self.convention)
-        x_aug = x
-        if rng.random() < self.p_jitter:
-            x_aug = self.jiggle(x, int(rng.integers(2 ** 31 - 1)))
-        return x, x_aug, K
+        seed = int(rng.integers(2 ** 31 - 1)) if rng.random() < self.p_jitter else None
+        return x, K, seed
+
+    def __call__(self, imgs: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> tuple[Tensor, Tensor, Tensor]:
+        """imgs (N, H, W, 3) uint8 [target, supports...] -> clean (N, 3, H, W), jittered, K (no resize
+        in between: the order does not matter here)."""
+        x, K, seed = self.flip_and_draw(imgs, K, rng)
+        return x, (x if seed is None else self.jiggle(x, seed)), K
 
 
 def sample_support_offset(max_offset: int, randomize: bool, rng: np.random.Generator) -> int:

@@ -10,6 +10,7 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.callbacks import RichProgressBar
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from kbr.io import temporary_path
@@ -125,10 +126,16 @@ class CheckpointOnSignal(L.Callback):
     (``on_last_batch_of_epoch`` says why).
     """
 
-    def __init__(self, dirpath: str | Path, signal_name: str = "SIGUSR2"):
+    def __init__(self, dirpath: str | Path, signal_name: str = "SIGUSR2", requeue: str = "submitit",
+                 check_every_n_steps: int = 10):
         import signal as _signal
 
         self.dirpath, self.signum = Path(dirpath), getattr(_signal, signal_name)
+        # "scontrol": no launcher requeues a plain sbatch job, so after the checkpoint global rank 0
+        # asks SLURM to (the job restarts from its own script, which resumes from last.ckpt).
+        self.requeue = requeue
+        # Under DDP the ranks agree on a pending signal through a collective: not on every step.
+        self.check_every_n_steps = max(1, int(check_every_n_steps))
         self._previous = None
         self._pending: tuple | None = None
 
@@ -155,8 +162,11 @@ class CheckpointOnSignal(L.Callback):
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         # Every rank reaches an epoch's last batch together, so deferring keeps them in step.
-        if not on_last_batch_of_epoch(trainer):
-            self._save_and_hand_over(trainer)
+        if on_last_batch_of_epoch(trainer):
+            return
+        if trainer.world_size > 1 and trainer.global_step % self.check_every_n_steps:
+            return
+        self._save_and_hand_over(trainer)
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         self._save_and_hand_over(trainer)
@@ -170,7 +180,25 @@ class CheckpointOnSignal(L.Callback):
         trainer.save_checkpoint(self.dirpath / LAST, weights_only=False)
         signum, frame = self._pending or (self.signum, None)
         self._pending = None
+        if self.requeue == "scontrol":
+            self._requeue_with_scontrol(trainer)
         self._hand_over(signum, frame)
+
+    @staticmethod
+    def _requeue_with_scontrol(trainer) -> None:
+        import subprocess
+
+        job = os.environ.get("SLURM_ARRAY_JOB_ID") and (
+            f"{os.environ['SLURM_ARRAY_JOB_ID']}_{os.environ.get('SLURM_ARRAY_TASK_ID', '')}")
+        job = job or os.environ.get("SLURM_JOB_ID")
+        if not job or not trainer.is_global_zero:
+            return
+        r = subprocess.run(["scontrol", "requeue", job], capture_output=True, text=True)
+        if r.returncode == 0:
+            log.warning("requeued SLURM job %s; it resumes from %s", job, trainer.default_root_dir)
+        else:
+            log.error("`scontrol requeue %s` failed (%s): the job ends here; resubmit it to resume from last.ckpt",
+                      job, (r.stderr or r.stdout).strip())
 
     def on_train_end(self, trainer, pl_module) -> None:
         import signal as _signal
@@ -204,3 +232,75 @@ class BatchPlanLog(L.Callback):
         log.info("global batch %d = %d per device x %d device(s) x %d node(s) x %d accumulation; %s optimiser "
                  "steps per epoch; world size %d", per * trainer.num_devices * trainer.num_nodes * acc, per,
                  trainer.num_devices, trainer.num_nodes, acc, steps, trainer.world_size)
+
+
+class DataWaitLog(L.Callback):
+    """``train/data_wait_s`` (mean seconds per batch the loop blocked waiting for the data loader) and
+    ``train/data_wait_frac`` (that wait over the wall time), over the batches since the last logging
+    step: a starved GPU shows on the dashboard. Logged on logging steps only, as one Python float
+    made a device tensor is a blocking copy."""
+
+    def __init__(self):
+        self._wait0 = self._t0 = None
+        self._batches0 = 0
+
+    def _loader(self, trainer):
+        loader = trainer.train_dataloader
+        return loader if hasattr(loader, "wait_s") else None
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        loader = self._loader(trainer)
+        if loader is not None:
+            self._wait0, self._batches0 = loader.wait_s, loader.batches_served
+        self._t0 = None   # the epoch's first wait includes the workers' start-up: measured from there on
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        import time
+
+        loader = self._loader(trainer)
+        if loader is None:
+            return
+        now = time.perf_counter()
+        if self._t0 is None:
+            self._t0, self._wait0, self._batches0 = now, loader.wait_s, loader.batches_served
+            return
+        if not is_logging_step(trainer):
+            return
+        n = loader.batches_served - self._batches0
+        if n > 0 and now > self._t0:
+            wait = loader.wait_s - self._wait0
+            bs = int(batch["imgs"].shape[0]) if isinstance(batch, dict) and "imgs" in batch else 1
+            pl_module.log("train/data_wait_s", wait / n, batch_size=bs)
+            pl_module.log("train/data_wait_frac", min(1.0, wait / (now - self._t0)), batch_size=bs)
+        self._t0, self._wait0, self._batches0 = now, loader.wait_s, loader.batches_served
+
+
+def is_logging_step(trainer) -> bool:
+    """Whether the step metrics logged now reach the loggers (Lightning's own rule, which it applies
+    right after ``on_train_batch_end``; a value logged on another step waits for the next write)."""
+    if trainer.fit_loop._should_accumulate():
+        return False
+    return bool(trainer._logger_connector.should_update_logs)
+
+
+class ProgressBar(RichProgressBar):
+    """Rich progress bar that reads the metrics every ``metrics_every_n_steps`` batches (default: the
+    trainer's ``log_every_n_steps``) instead of every batch: each read copies every ``prog_bar`` metric
+    to the host, a synchronisation per metric and step on a GPU."""
+
+    def __init__(self, metrics_every_n_steps: int | None = None, **kwargs):
+        super().__init__(**kwargs)
+        self.metrics_every_n_steps = metrics_every_n_steps
+        self._skip_metrics = False
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        every = max(1, self.metrics_every_n_steps or trainer.log_every_n_steps or 1)
+        self._skip_metrics = (batch_idx + 1) % every != 0
+        try:
+            super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
+        finally:
+            self._skip_metrics = False
+
+    def _update_metrics(self, trainer, pl_module) -> None:
+        if not self._skip_metrics:
+            super()._update_metrics(trainer, pl_module)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from typing import Callable
 
 import lightning as L
@@ -30,6 +31,32 @@ def leave_cluster_signals_to_the_main_process(worker_id: int) -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
+class _WaitTimedIterator:
+    """A loader's iterator that adds the time each ``next()`` blocks to ``loader.wait_s``: the time
+    the training loop waited for data (zero while the workers keep ahead)."""
+
+    def __init__(self, it, loader: "ResumableDataLoader"):
+        self._it, self._loader = it, loader
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        t0 = time.perf_counter()
+        try:
+            batch = next(self._it)
+        finally:
+            self._loader.wait_s += time.perf_counter() - t0
+        self._loader.batches_served += 1
+        return batch
+
+    def __len__(self):
+        return len(self._it)
+
+    def __getattr__(self, name):
+        return getattr(self._it, name)
+
+
 class ResumableDataLoader(DataLoader):
     """A DataLoader whose position travels in Lightning checkpoints (Lightning saves ``state_dict()``
     of stateful loaders and calls ``load_state_dict`` before iterating again).
@@ -38,18 +65,20 @@ class ResumableDataLoader(DataLoader):
     the checkpoint is written after a batch's optimizer step, so those are exactly the batches a
     resumed run must skip. Batches the workers had prefetched are loaded again, with the same seeds.
     ``epoch()`` is the epoch each new iterator serves (Lightning announces epochs only to a
-    ``sampler``, never to a ``batch_sampler``).
+    ``sampler``, never to a ``batch_sampler``). ``wait_s`` and ``batches_served`` accumulate the time
+    spent waiting for batches and their number (read by ``kbr.callbacks.DataWaitLog``).
     """
 
     def __init__(self, *args, progress: Callable[[], int] | None = None, epoch: Callable[[], int] | None = None,
                  **kwargs):
         super().__init__(*args, **kwargs)
         self.progress, self.epoch = progress, epoch
+        self.wait_s, self.batches_served = 0.0, 0
 
     def __iter__(self):
         if self.epoch is not None:
             self.batch_sampler.set_epoch(self.epoch())
-        return super().__iter__()
+        return _WaitTimedIterator(super().__iter__(), self)
 
     def state_dict(self) -> dict:
         sampler = self.batch_sampler
@@ -73,7 +102,8 @@ class VideoDataModule(L.LightningDataModule):
     loaders."""
 
     def __init__(self, dataset: Callable, name: str = "dataset", prepare: Callable | None = None,
-                 batch_size: int = 8, num_workers: int = 2, randomize_supports: bool = True,
+                 batch_size: int = 8, num_workers: int = 2, val_num_workers: int | None = None,
+                 randomize_supports: bool = True,
                  augment: PhotometricAug | None = None, val_mode: str | None = "val", test_mode: str | None = "test",
                  seed: int = 0, eval: dict | None = None, root: str | None = None,
                  ref_shape: tuple[int, int] | None = None, samples_per_epoch: dict[str, int] | None = None,
@@ -82,6 +112,8 @@ class VideoDataModule(L.LightningDataModule):
         super().__init__()
         self.dataset_fn, self.prepare_fn, self.name = dataset, prepare, name
         self.batch_size, self.num_workers = batch_size, num_workers
+        # Validation is a small share of the loading (the official code gives it one worker).
+        self.val_num_workers = min(num_workers, 2) if val_num_workers is None else val_num_workers
         self.randomize_supports, self.augment = randomize_supports, augment
         self.val_mode, self.test_mode, self.seed = val_mode, test_mode, seed
         self.eval_cfg = dict(eval or {})
@@ -124,7 +156,7 @@ class VideoDataModule(L.LightningDataModule):
             samples_per_source=self.samples_per_epoch if mix else None, replacement=self.replacement,
             interleave=self.interleave, item_seeds=True,
             ar_aug=self.ar_aug if train else None, shapes=[ds.item_shape(i) for i in range(n)] if train else None)
-        workers = self.num_workers
+        workers = self.num_workers if train else self.val_num_workers
         return ResumableDataLoader(
             ds, batch_sampler=sampler, num_workers=workers, persistent_workers=self.persistent_workers and workers > 0,
             pin_memory=torch.cuda.is_available(), progress=self._progress if train and self.trainer else None,

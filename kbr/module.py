@@ -16,6 +16,7 @@ import torch
 from torch import Tensor, nn
 import torch.nn.functional as F
 
+from kbr.callbacks import is_logging_step
 from kbr.geometry import invert_pose, sigmoid_to_depth, warp_supports
 from kbr.losses import reconstruction_loss, smoothness_loss, stacked_photometric_loss
 
@@ -161,11 +162,13 @@ class KBRModule(L.LightningModule):
         # Every rank takes the same branch (DDP's gradient all-reduce needs all of them): each
         # backpropagates a zero that touches every parameter (never the non-finite graph: CPU
         # grid_sample's backward crashes on NaN coordinates), the update is skipped on every rank
-        # (optimizer_step) and training stops.
-        bad = self.trainer.strategy.reduce_boolean_decision(not bool(torch.isfinite(loss)), all=False)
+        # (optimizer_step) and training stops. The flag is summed over the ranks on the device and read
+        # once: one host synchronisation per step, with or without DDP.
+        bad_here = (~torch.isfinite(loss.detach())).float()
+        bad = bool(self.trainer.strategy.reduce(bad_here, reduce_op="sum") > 0)
         if bad:
             log.error("Non-finite loss (%s on this rank) at step %d: stopping all ranks; the weights of the "
-                      "last good step are kept.", loss.item(), self.global_step)
+                      "last good step are kept.", float(loss.detach()), self.global_step)
             self._skip_update = True
             self.trainer.should_stop = True
             return torch.stack([(p * 0).sum() for p in self.parameters() if p.requires_grad]).sum()
@@ -182,7 +185,7 @@ class KBRModule(L.LightningModule):
             # The dataset K is only a reference here (never used when learning K).
             rel = (K[:, 0, 0] / batch["K"][:, 0, 0] - 1).abs().mean()
             self.log("K/fx_rel_err", rel, prog_bar=True, batch_size=bs)
-        if self.global_step % max(1, self.trainer.log_every_n_steps) == 0:
+        if is_logging_step(self.trainer):
             # A Python float becomes a device tensor in self.log: a blocking copy, so only when logged.
             self.log("lr", self.optimizers().param_groups[0]["lr"], batch_size=bs)
         every = self.hparams.log_images_every_n_steps

@@ -74,14 +74,18 @@ def run(cfg: DictConfig) -> dict:
     return results
 
 
+REQUEUE_OWNERS = ("submitit", "scontrol", "lightning")
+
+
 def slurm_plugins(cfg: DictConfig) -> list:
     """Exactly one component requeues a preempted or timed-out SLURM job (``slurm_requeue``):
-    ``submitit`` (the launcher; Lightning's auto-requeue is switched off) or ``lightning``."""
+    ``submitit`` (the launcher), ``scontrol`` (kbr itself after the warning's checkpoint: plain sbatch
+    scripts such as docker/kbr.sbatch) or ``lightning``; Lightning's auto-requeue only for the last."""
     from lightning.pytorch.plugins.environments import SLURMEnvironment
 
     owner = cfg.get("slurm_requeue", "submitit")
-    if owner not in ("submitit", "lightning"):
-        raise ValueError(f"slurm_requeue must be 'submitit' or 'lightning', got '{owner}'")
+    if owner not in REQUEUE_OWNERS:
+        raise ValueError(f"slurm_requeue must be one of {', '.join(REQUEUE_OWNERS)}, got '{owner}'")
     if not SLURMEnvironment.detect():
         return []
     check_slurm_tasks(cfg.trainer.get("devices", 1), os.environ)
@@ -135,13 +139,13 @@ def apply_global_batch(global_batch, trainer, datamodule) -> None:
 def fit_and_evaluate(cfg: DictConfig, model, datamodule, logger, out_dir: Path, resume: str | None) -> dict:
     from hydra.utils import instantiate
 
-    from kbr.callbacks import BatchPlanLog
+    from kbr.callbacks import BatchPlanLog, DataWaitLog
     from kbr.eval.evaluate import evaluate_network, write_results
 
     callbacks = [instantiate(c) for c in cfg.get("callbacks", {}).values() if c is not None]
     plugins = [instantiate(p) for p in cfg.trainer.get("plugins", [])] + slurm_plugins(cfg)
-    trainer = instantiate(cfg.trainer, logger=logger, callbacks=[*callbacks, BatchPlanLog()], plugins=plugins,
-                          default_root_dir=str(out_dir))
+    trainer = instantiate(cfg.trainer, logger=logger, callbacks=[*callbacks, BatchPlanLog(), DataWaitLog()],
+                          plugins=plugins, default_root_dir=str(out_dir))
     apply_global_batch(cfg.get("global_batch"), trainer, datamodule)
     if logger:
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))

@@ -26,6 +26,7 @@ import data_loading  # noqa: E402
 import epoch_overhead  # noqa: E402
 import eval_speed  # noqa: E402
 import inference  # noqa: E402
+import jitter_order  # noqa: E402
 from epoch_timing import EpochTiming  # noqa: E402
 
 
@@ -59,6 +60,17 @@ def test_data_loading_quick(tmp_path, fixture_cache, capsys):
     assert gpu["gpu_step_s"] == 0.25 and not gpu["gpu_step_s_measured"] and gpu["needed_samples_per_s"] == 16
     assert positive(gpu["cases"][0]["paper_workers_samples_per_s"]) and positive(gpu["cases"][0]["headroom"])
     assert "samples/s" in capsys.readouterr().out
+
+
+def test_jitter_order_quick(tmp_path, fixture_cache):
+    """Both jitter orders on the same draws: same clean frames (the script raises otherwise), inputs
+    close, every statistic and its noise reference reported."""
+    res = run_main(jitter_order, ["--quick", "--cache-dir", str(fixture_cache)], tmp_path)
+    px, dist, loss = res["pixels"], res["distribution"], res["loss"]
+    assert 0 < px["mean"] < 1 and px["p99"] <= px["max"] and positive(px["interpolation_ref"])
+    assert 0 <= dist["w1_orders"] < dist["sampling_ref"]
+    assert loss["batches"] == 1 and loss["rel_diff_orders"] >= 0 and positive(loss["jitter_draw_ref"])
+    assert isinstance(res["within_noise"], bool)
 
 
 def test_data_loading_fixture_layouts(fixture_cache):

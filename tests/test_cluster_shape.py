@@ -148,8 +148,16 @@ def test_a_training_step_reads_the_device_once(tiny_synthetic, tmp_path, monkeyp
 
         class strategy:
             @staticmethod
-            def reduce_boolean_decision(decision, all=True):
-                return decision
+            def reduce(tensor, reduce_op="mean"):
+                return tensor
+
+        class fit_loop:
+            @staticmethod
+            def _should_accumulate():
+                return False
+
+        class _logger_connector:
+            should_update_logs = False
 
     monkeypatch.setattr(type(model), "trainer", property(lambda self: Trainer), raising=False)
     monkeypatch.setattr(type(model), "global_step", property(lambda self: 7), raising=False)

@@ -144,3 +144,67 @@ def test_prepare_converts_to_training_size_jpeg(tiny_synthetic, tmp_path):
         assert torch.allclose(a["K"], b["K"], atol=1e-3)
         assert (a["imgs"] - b["imgs"]).abs().mean() < 0.03
     assert prepare_main(["slowtv", "--root", str(tmp_path / "none"), "--out", str(out)]) == 2
+
+
+def test_jitter_after_ar_aug_matches_the_official_order(tiny_synthetic):
+    """Colour jitter after AR-Aug's crop and resize (the default) and before it (the official order)
+    share every draw: the clean frames and K are identical, and the jittered network input differs
+    only by interpolation of a per-pixel colour map (a fraction of a grey level on average). With the
+    official order the jitter is exactly kornia's transform of the loaded frames, then resized."""
+    from kbr.augment import ARParams, AspectRatioAug, PhotometricAug
+
+    def dataset(late: bool):
+        ds = SlowTVDataset(tiny_synthetic, shape=(64, 96), portrait_shape=(96, 64),
+                           augment=PhotometricAug(p_flip=0.5, p_jitter=1.0, jitter_after_ar_aug=late))
+        ds.ar_aug = AspectRatioAug(ref_shape=(64, 96), p=1.0, crop_fraction=1.0)
+        return ds
+
+    official, ours = dataset(False), dataset(True)
+    ar = ARParams(crop=(48, 80), out_shape=(64, 128))         # upsampling: the map meets interpolated pixels
+    diffs, checked = [], 0
+    for seed in range(8):
+        key = (3 + seed % (len(ours) - 6), 100 + seed, ar)
+        a, b = official[key], ours[key]
+        assert torch.equal(a["imgs"], b["imgs"]) and torch.equal(a["K"], b["K"])
+        assert a["imgs_aug"].shape == b["imgs_aug"].shape == (3, 3, 64, 128)
+        assert not torch.equal(b["imgs_aug"], b["imgs"])
+        diffs.append(float((a["imgs_aug"] - b["imgs_aug"]).abs().mean()) * 255)
+        if a["redraws"]:
+            continue
+        # The official order by hand: jitter the loaded (flipped) frames, then crop and resize.
+        checked += 1
+        rng = np.random.default_rng(100 + seed)
+        raw = official.load(key[0], rng, None)
+        expected, _ = official.ar_aug.apply(raw["imgs_aug"], raw["K"], ar)
+        assert torch.allclose(a["imgs_aug"], expected, atol=1e-6)
+    assert checked >= 4 and 0 < np.mean(diffs) < 0.5, (checked, diffs)
+
+
+def test_loader_counts_its_wait(tiny_synthetic):
+    """The training loader adds the time each batch was waited for to ``wait_s`` (what
+    ``train/data_wait_s`` logs): a slow dataset makes the wait grow with the batches."""
+    import time
+
+    from kbr.datamodule import ResumableDataLoader
+
+    class Slow(torch.utils.data.Dataset):
+        def __len__(self):
+            return 6
+
+        def __getitem__(self, i):
+            time.sleep(0.05)
+            return torch.zeros(1)
+
+    loader = ResumableDataLoader(Slow(), batch_size=2, num_workers=0)
+    assert [b.shape[0] for b in loader] == [2, 2, 2]
+    assert loader.batches_served == 3
+    assert 0.27 < loader.wait_s < 1.5, loader.wait_s
+
+
+def test_validation_gets_at_most_two_workers():
+    from kbr.datamodule import VideoDataModule
+
+    assert VideoDataModule(dataset=None, num_workers=8).val_num_workers == 2
+    assert VideoDataModule(dataset=None, num_workers=1).val_num_workers == 1
+    assert VideoDataModule(dataset=None, num_workers=0).val_num_workers == 0
+    assert VideoDataModule(dataset=None, num_workers=8, val_num_workers=1).val_num_workers == 1

@@ -637,8 +637,20 @@ def test_sbatch_script_builds_the_apptainer_command(tmp_path):
     i = argv.index("apptainer")
     assert argv[i + 1] == "run" and "--nv" in argv[i:]
     assert f"{tmp_path}/d:/data,{tmp_path}/r:/runs,{tmp_path}/c:/cache" in argv
-    assert argv[-4:] == ["/img/kbr.sif", "+experiment=ablate_araug", "preset=paper", "seed=42"]
+    assert argv[-6:-1] == ["/img/kbr.sif", "+experiment=ablate_araug", "preset=paper", "seed=42",
+                           "slurm_requeue=scontrol"]
+    run_dir = argv[-1]
+    assert re.fullmatch(r"hydra\.run\.dir=/runs/sbatch/kbr-[0-9a-f]{10}", run_dir), run_dir
     assert "WANDB_MODE=offline" in out and "HF_HUB_OFFLINE=1" in out
     assert (tmp_path / "r").is_dir() and (tmp_path / "c").is_dir()
+    # A requeue or resubmission of the same overrides lands in the same run folder (and resumes).
+    assert run("+experiment=ablate_araug", "preset=paper", "seed=42", SLURM_JOB_ID="99")[0][-1] == run_dir
+    assert run("+experiment=ablate_araug", "preset=paper", "seed=195")[0][-1] != run_dir
+    assert run("seed=1", KBR_RUN_NAME="mine")[0][-1] == "hydra.run.dir=/runs/sbatch/mine"
     argv, out = run(WANDB_MODE="online")
-    assert argv[-1] == "preset=paper" and "WANDB_MODE=online" in out, "no arguments: the paper run"
+    assert argv[-3] == "preset=paper" and "WANDB_MODE=online" in out, "no arguments: the paper run"
+    # Without a container: the given Python runs kbr's training CLI, the run folder under KBR_RUNS.
+    argv, _ = run("seed=3", KBR_PYTHON="/venv/bin/python")
+    assert "apptainer" not in argv and argv[argv.index("/venv/bin/python"):][:3] == ["/venv/bin/python", "-m",
+                                                                                     "kbr.cli.train"]
+    assert argv[-1].startswith(f"hydra.run.dir={tmp_path}/r/sbatch/kbr-")

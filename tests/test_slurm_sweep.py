@@ -17,7 +17,7 @@ import torch
 import yaml
 
 from conftest import tiny_overrides
-from slurm import job_info, queue_job_ids, require_slurm, requeue, wait_for
+from slurm import cancel, job_info, queue_job_ids, require_slurm, requeue, sbatch, wait_for, wait_job
 
 pytestmark = pytest.mark.xdist_group("slurm")   # one xdist worker at a time on the single-node cluster
 
@@ -127,3 +127,77 @@ def test_slurm_sweep_survives_requeue_and_time_limit(tiny_synthetic, tmp_path):
     md = (sweep / "rank_delta.md").read_text()
     assert "| base |" in md and "| no_ar_aug |" in md
     print(f"SLURM sweep: {wall:.0f} s; job 0 requeued at step {requeued_at}; max |dw| vs uninterrupted = {diff}")
+
+
+def test_two_task_job_keeps_one_set_of_books(tiny_synthetic, tmp_path):
+    """One sweep job as 2 SLURM tasks (DDP over gloo on the CPU, one rank per task, 2 data-loader
+    workers each): one run folder with one job status, the sweep's table once, written by global rank 0
+    only (rank 1's log never mentions the books), and the two ranks trained on distinct batches."""
+    require_slurm()
+    sweep = tmp_path / "sweep"
+    ov = [o for o in _train_overrides(tiny_synthetic) if not o.startswith(("data.num_workers", "trainer.max_epochs",
+                                                                          "+trainer.limit_train_batches"))]
+    cmd = [sys.executable, str(REPO / "train.py"), "-m", "+experiment=kbr", "seed=0", *ov, "data.num_workers=2",
+           "trainer.max_epochs=2", "+trainer.limit_train_batches=3", "trainer.devices=2", "+trainer.strategy=ddp",
+           "+callbacks.record._target_=train_hooks.RecordBatches", f"hydra.sweep.dir={sweep}",
+           "hydra/launcher=slurm", "hydra.launcher.timeout_min=15", "hydra.launcher.cpus_per_task=1",
+           "hydra.launcher.mem_gb=2"]
+    p = subprocess.run(cmd, cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
+    statuses = list(sweep.glob("**/job_status.yaml"))
+    assert len(statuses) == 1, statuses
+    run = statuses[0].parent
+    status = yaml.safe_load(statuses[0].read_text())
+    assert status["status"] == "COMPLETED" and status.get("slurm_job_id") and status["slurm_procid"] == "0", status
+    assert len(list(sweep.glob("**/rank_delta.md"))) == 1 and (sweep / "rank_delta.md").is_file()
+    assert _step(run) == 6   # 3 steps per epoch on each rank, 2 epochs
+    # Each task's own log: both ranks trained, only rank 0 kept the books.
+    logs = {t: "".join(f.read_text() for f in sweep.glob(f".submitit/*/*_{t}_log.out")) for t in (0, 1)}
+    assert all(logs.values()), list(sweep.glob(".submitit/*/*"))
+    assert "Sweep summary" in logs[0] and "Sweep summary" not in logs[1]
+    batches = {r: [line.split() for line in (run / f"batches_rank{r}.txt").read_text().splitlines()] for r in (0, 1)}
+    assert len(batches[0]) == len(batches[1]) == 6
+    for epoch in ("0", "1"):
+        # The sampler's items (redraws aside: a replacement may come from anywhere in its group).
+        seen = [{i for e, *idx in batches[r] if e == epoch for i in idx if not i.endswith("r")} for r in (0, 1)]
+        assert len(seen[0]) >= 3 and len(seen[1]) >= 3 and not seen[0] & seen[1], (epoch, seen)
+
+
+def test_plain_sbatch_job_resumes_after_requeue_and_warning(tiny_synthetic, tmp_path):
+    """docker/kbr.sbatch without a container (KBR_PYTHON) on the real SLURM: `scontrol requeue` once
+    its first step checkpoint is written, then the USR2 warning (what --signal=USR2@300 sends before
+    the time limit; kbr saves last.ckpt after the step and requeues the job itself). The job runs three
+    times in one run folder, resumes twice and ends bit-identical to an uninterrupted run."""
+    require_slurm()
+    runs = tmp_path / "runs"
+    slow = ["+callbacks.slow._target_=train_hooks.SleepPerStep", "+callbacks.slow.seconds=3"]
+    env = {**_env(), "KBR_PYTHON": sys.executable, "KBR_RUNS": str(runs), "KBR_CACHE": str(tmp_path / "cache")}
+    jid = sbatch("--gpus-per-node=0", "--cpus-per-task=1", "--mem=3G", "--time=20", "-o", f"{tmp_path}/%j.out",
+                 str(REPO / "docker" / "kbr.sbatch"), *_train_overrides(tiny_synthetic), *slow, cwd=tmp_path, env=env)
+    try:
+        run = wait_for(lambda: next(iter((runs / "sbatch").glob("kbr-*")), None), 120, "the run folder")
+        wait_for(lambda: _step(run) >= 2, 240, "the first step checkpoint")
+        requeue(jid)
+        wait_for(lambda: job_info(jid)["Restarts"] == "1" and job_info(jid)["JobState"] == "RUNNING", 120,
+                 "the requeued job to run")
+        wait_for(lambda: _step(run) >= 8, 240, "a step checkpoint of the resumed job")
+        cancel(jid, signal="USR2")
+        wait_for(lambda: job_info(jid)["Restarts"] == "2", 120, "the job to requeue itself after the warning")
+        state = wait_job(jid, timeout=600)
+    finally:
+        subprocess.run(["scancel", jid], check=False)
+    log = (tmp_path / f"{jid}.out").read_text()
+    assert state == "COMPLETED", log[-4000:]
+    assert [p.name for p in (runs / "sbatch").iterdir()] == [run.name]
+    assert log.count(f"Resuming from {run}/checkpoints/last.ckpt") == 2, log[-4000:]
+    assert "requeued SLURM job" in log
+    assert _step(run) == STEPS and (run / "results" / "synthetic_last_lsqr.yaml").is_file()
+
+    ref = tmp_path / "reference"
+    p = subprocess.run([sys.executable, str(REPO / "train.py"), *_train_overrides(tiny_synthetic),
+                        f"hydra.run.dir={ref}"], cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    a = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+    b = torch.load(ref / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+    diff = max((a[k].float() - b[k].float()).abs().max().item() for k in b)
+    assert diff == 0.0, f"the requeued sbatch job differs from the uninterrupted run by {diff}"

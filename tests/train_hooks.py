@@ -66,3 +66,15 @@ class PoisonWeightsOnRank(L.Callback):
 
             with torch.no_grad():
                 next(pl_module.depth_net.parameters()).fill_(float("nan"))
+
+
+class RecordBatches(L.Callback):
+    """Append each training batch's dataset indices to ``<default_root_dir>/batches_rank<R>.txt``, one
+    line ``epoch indices...`` per batch (``<i>r``: item ``i`` replaced a sample that failed to load), so
+    a test can compare what each DDP rank trained on."""
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        path = os.path.join(trainer.default_root_dir, f"batches_rank{trainer.global_rank}.txt")
+        with open(path, "a") as f:
+            items = [f"{int(i)}{'r' if int(r) else ''}" for i, r in zip(batch["index"], batch["redraws"])]
+            f.write(f"{trainer.current_epoch} {' '.join(items)}\n")

@@ -40,6 +40,7 @@ checkpoint_every_n_steps: 50     # also refresh last.ckpt every N optimizer step
 global_batch: null
 matmul_precision: highest
 # Who requeues a SLURM job that is preempted or hits its time limit: submitit (hydra/launcher=slurm,
-# it answers SIGUSR2 with a requeue; Lightning's auto-requeue is off) or lightning (plain sbatch
-# scripts: SLURMEnvironment(auto_requeue=True) answers SIGUSR1).
+# it answers SIGUSR2 with a requeue; Lightning's auto-requeue is off), scontrol (plain sbatch scripts
+# such as docker/kbr.sbatch: on SIGUSR2 kbr saves last.ckpt after the step, runs `scontrol requeue`
+# and exits) or lightning (SLURMEnvironment(auto_requeue=True) answers SIGUSR1 mid-step).
 slurm_requeue: submitit

@@ -256,12 +256,20 @@ class VideoDataset(Dataset):
         if len({im.shape for im in imgs}) != 1:
             raise FrameError(f"frames of {seq} around {stem} differ in size: {[im.shape for im in imgs]}")
         K = scale_intrinsics(torch.from_numpy(K), sx, sy, self.convention).numpy()
-        clean, jittered, K = self.augment(np.stack(imgs), K.astype(np.float32), rng)
+        clean, K, jitter_seed = self.augment.flip_and_draw(np.stack(imgs), K.astype(np.float32), rng)
+        if ar is not None and self.ar_aug is None:
+            raise RuntimeError(f"{self.name}: the sampler sent an AR-Aug draw but no AspectRatioAug is attached")
+        late = ar is not None and self.augment.jitter_after_ar_aug
+        jittered = clean if jitter_seed is None or late else self.augment.jiggle(clean, jitter_seed)
         if ar is not None:
-            if self.ar_aug is None:
-                raise RuntimeError(f"{self.name}: the sampler sent an AR-Aug draw but no AspectRatioAug is attached")
-            both, K = self.ar_aug.apply(torch.cat([clean, jittered]), K, ar)
-            clean, jittered = both.chunk(2)
+            if jittered is clean:
+                clean, K = self.ar_aug.apply(clean, K, ar)
+                jittered = clean
+            else:
+                both, K = self.ar_aug.apply(torch.cat([clean, jittered]), K, ar)
+                clean, jittered = both.chunk(2)
+        if jitter_seed is not None and late:
+            jittered = self.augment.jiggle(clean, jitter_seed)
         return {"imgs": clean, "imgs_aug": jittered, "K": K, "offsets": torch.tensor([-k, k]), "index": i}
 
     def _redraw(self, i: int, rng: np.random.Generator) -> int:

@@ -213,7 +213,8 @@ def write_job_status(output_dir: str | Path, status: str, error: str | None = No
     info = {"status": status, "host": socket.gethostname(),
             "time": _dt.datetime.now().isoformat(timespec="seconds")}
     for key, env in (("slurm_job_id", "SLURM_JOB_ID"), ("slurm_array_job_id", "SLURM_ARRAY_JOB_ID"),
-                     ("slurm_array_task_id", "SLURM_ARRAY_TASK_ID"), ("slurm_restart_count", "SLURM_RESTART_COUNT")):
+                     ("slurm_array_task_id", "SLURM_ARRAY_TASK_ID"), ("slurm_restart_count", "SLURM_RESTART_COUNT"),
+                     ("slurm_procid", "SLURM_PROCID")):
         if os.environ.get(env):
             info[key] = os.environ[env]
     if status == "RUNNING":

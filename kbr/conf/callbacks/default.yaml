@@ -10,6 +10,7 @@ checkpoint_on_signal:
   _target_: kbr.callbacks.CheckpointOnSignal
   dirpath: ${paths.output_dir}/checkpoints
   signal_name: SIGUSR2
+  requeue: ${slurm_requeue}   # scontrol: this callback requeues the job itself
 best_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
@@ -20,5 +21,6 @@ best_checkpoint:
   save_last: false
   auto_insert_metric_name: false
   enable_version_counter: false
+# Rich progress bar; its metrics are read every log_every_n_steps batches (each read is a host sync).
 progress:
-  _target_: lightning.pytorch.callbacks.RichProgressBar
+  _target_: kbr.callbacks.ProgressBar

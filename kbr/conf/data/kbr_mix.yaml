@@ -43,12 +43,16 @@ interleave: round_robin  # official: one batch of each dataset in turn
 ref_shape: [384, 640]    # AR-Aug pixel budget for every batch (KITTI's 376x1242 frames become 256x864)
 batch_size: 4
 num_workers: 8
+val_num_workers: null    # min(num_workers, 2): validation is a small share (the official code gives it 1)
 seed: ${seed}
 randomize_supports: ${method.rand_supp}
 augment:
   _target_: kbr.augment.PhotometricAug
   p_flip: 0.5
   p_jitter: 0.5
+  # Jitter the frames at the network size, after AR-Aug (4x fewer pixels than 720p; the input equals
+  # the official order's within resampling noise, docs/fidelity.md); false: on the loaded frames.
+  jitter_after_ar_aug: true
   convention: ${recipe}
 val_mode: val
 test_mode: null          # no single test split: the final weights are evaluated zero-shot instead

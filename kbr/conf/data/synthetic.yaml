@@ -29,12 +29,14 @@ root: ${paths.data_dir}/synthetic_v${data.prepare.version}
 ref_shape: [96, 160]    # AR-Aug target pixel count
 batch_size: 8
 num_workers: 1
+val_num_workers: null   # min(num_workers, 2)
 seed: ${seed}
 randomize_supports: ${method.rand_supp}
 augment:
   _target_: kbr.augment.PhotometricAug
   p_flip: 0.5
   p_jitter: 0.5
+  jitter_after_ar_aug: true    # after AR-Aug's resize (conf/data/kbr_mix.yaml)
   convention: ${recipe}
 eval:
   n_pixels: 15360       # network input of about 96x160 pixels, aspect ratio kept
