@@ -3,11 +3,13 @@
 
     python benchmarks/train_step.py --preset P1 [--precision 32|bf16-mixed] [--steps 10] [--warmup 2] [--json]
     python benchmarks/train_step.py --preset P2 --steps 5 --json
+    python benchmarks/train_step.py --preset P2 --device cuda [--cudnn-benchmark] [--no-channels-last] --json
 
 P1: ResNet-18 depth + ResNet-18 pose at 192x320; P2: ConvNeXt-B depth + ConvNeXt-T pose at 384x640
-(the paper's networks). Both: batch 4, two supports (k = -1, +1), learned K, no AR-Aug, min
+(the paper's networks); T: ResNet-10t at 64x96, a smoke test. All: batch 4, two supports (k = -1, +1), learned K, no AR-Aug, min
 reprojection + automask + edge-aware smoothness over 4 scales, forward + backward + AdamW step, driven
-by a Lightning Trainer on the CPU, as a probe script run from a checkout of the official code drives its
+by a Lightning Trainer on the CPU (or one GPU with ``--device cuda``: every timestamp after a CUDA
+synchronisation, the peak allocated GPU memory reported), as a probe script run from a checkout of the official code drives its
 ``MonoDepthModule`` on the same synthetic batch (a smooth random texture, supports shifted by +-4 px).
 
 Prints ``step_s_median``, ``step_s_min``, ``peak_rss_mib`` and the split: network forward (depth and
@@ -29,6 +31,7 @@ from bench_io import emit, print_worker_result, run_worker
 PRESETS = {
     "P1": dict(depth="resnet18", pose="resnet18", shape=(192, 320), steps=10),
     "P2": dict(depth="convnext_base", pose="convnext_tiny", shape=(384, 640), steps=5),
+    "T": dict(depth="resnet10t", pose="resnet10t", shape=(64, 96), steps=2),   # a smoke test, not a probe
 }
 
 
@@ -58,13 +61,22 @@ def summary(v: list[float]) -> dict:
     return {"median": statistics.median(v), "min": min(v), "max": max(v), "n": len(v)} if v else {}
 
 
+def now(cuda: bool) -> float:
+    """Wall clock after the queued GPU work (on CUDA the split and step times need the sync)."""
+    if cuda:
+        import torch
+
+        torch.cuda.synchronize()
+    return time.perf_counter()
+
+
 class NetTimer:
     """Wall time of every forward of one module (pre/post hooks)."""
 
-    def __init__(self, module):
+    def __init__(self, module, cuda: bool = False):
         self.times, self.t0 = [], 0.0
-        module.register_forward_pre_hook(lambda m, a: setattr(self, "t0", time.perf_counter()))
-        module.register_forward_hook(lambda m, a, o: self.times.append(time.perf_counter() - self.t0))
+        module.register_forward_pre_hook(lambda m, a: setattr(self, "t0", now(cuda)))
+        module.register_forward_hook(lambda m, a, o: self.times.append(now(cuda) - self.t0))
 
 
 def run_step_worker(args) -> dict:
@@ -77,12 +89,16 @@ def run_step_worker(args) -> dict:
 
     torch.set_num_threads(args.threads)
     torch.set_float32_matmul_precision(args.matmul)
+    cuda = args.device == "cuda"
+    if cuda and not torch.cuda.is_available():
+        raise SystemExit("train_step: --device cuda but torch sees no GPU")
+    torch.backends.cudnn.benchmark = args.cudnn_benchmark
     spec = PRESETS[args.preset]
     torch.manual_seed(42)
     model = KBRModule(DepthNet(spec["depth"], pretrained=False), PoseNet(spec["pose"], pretrained=False, learn_K=True),
                       lr=1e-4, weight_decay=1e-3, scheduler={"warmup": 0, "step_size": 0}, log_images_every_n_steps=0,
                       channels_last=args.channels_last)
-    depth_t, pose_t = NetTimer(model.depth_net), NetTimer(model.pose_net)
+    depth_t, pose_t = NetTimer(model.depth_net, cuda), NetTimer(model.pose_net, cuda)
     batch = make_batch(spec["shape"])
     total = args.warmup + args.steps
     t: dict = {}
@@ -92,21 +108,21 @@ def run_step_worker(args) -> dict:
     class StepTimer(L.Callback):
         def on_train_batch_start(self, trainer, pl_module, b, i):
             t.clear()
-            t["start"] = time.perf_counter()
+            t["start"] = now(cuda)
             self.n_depth, self.n_pose = len(depth_t.times), len(pose_t.times)
 
         def on_before_backward(self, trainer, pl_module, loss):
-            t["bwd0"] = time.perf_counter()
+            t["bwd0"] = now(cuda)
             losses.append(float(loss.detach()))
 
         def on_after_backward(self, trainer, pl_module):
-            t["bwd1"] = time.perf_counter()
+            t["bwd1"] = now(cuda)
 
         def on_before_optimizer_step(self, trainer, pl_module, optimizer):
-            t["opt0"] = time.perf_counter()
+            t["opt0"] = now(cuda)
 
         def on_train_batch_end(self, trainer, pl_module, outputs, b, i):
-            end = time.perf_counter()
+            end = now(cuda)
             nets = sum(depth_t.times[self.n_depth:]) + sum(pose_t.times[self.n_pose:])
             rows.append({"step": end - t["start"], "forward": nets, "loss": t["bwd0"] - t["start"] - nets,
                          "backward": t["bwd1"] - t["bwd0"], "optimiser": end - t["opt0"],
@@ -115,14 +131,15 @@ def run_step_worker(args) -> dict:
                   file=sys.stderr, flush=True)
 
     loader = DataLoader(range(total), batch_size=1, collate_fn=lambda _: {k: v.clone() for k, v in batch.items()})
-    trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=total, max_epochs=1, precision=args.precision,
+    trainer = L.Trainer(accelerator="gpu" if cuda else "cpu", devices=1, max_steps=total, max_epochs=1, precision=args.precision,
                         logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                         limit_val_batches=0, num_sanity_val_steps=0, callbacks=[StepTimer()])
     trainer.fit(model, train_dataloaders=loader)
     timed = rows[args.warmup:]
     res = {"preset": args.preset, **{k: spec[k] for k in ("depth", "pose")}, "shape": list(spec["shape"]),
            "batch_size": 4, "precision": str(args.precision), "threads": args.threads, "matmul": args.matmul,
-           "channels_last": args.channels_last, "allocator": os.environ.get("KBR_ALLOCATOR_LABEL", "default"),
+           "channels_last": args.channels_last, "device": args.device, "cudnn_benchmark": args.cudnn_benchmark,
+           "peak_gpu_mib": torch.cuda.max_memory_allocated() / 2 ** 20 if cuda else None, "allocator": os.environ.get("KBR_ALLOCATOR_LABEL", "default"),
            "step_s_median": statistics.median(r["step"] for r in timed), "step_s_min": min(r["step"] for r in timed),
            "peak_rss_mib": peak_rss_mib(), "losses": losses,
            "split_s_median": {k: statistics.median(r[k] for r in timed) for k in timed[0] if k != "step"},
@@ -153,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
                                                       "official cfg and preset=paper)")
     p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                    help="channels_last networks, as conf/model/*.yaml (default: on; --no-channels-last: off)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the step runs (default: cpu)")
+    p.add_argument("--cudnn-benchmark", action=argparse.BooleanOptionalAction, default=False,
+                   help="torch.backends.cudnn.benchmark (preset=paper turns it on; default here: off)")
     p.add_argument("--json", action="store_true", help="print the results as JSON after the table")
     p.add_argument("--out", help="also write the JSON results to this file")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -165,12 +185,13 @@ def main(argv: list[str] | None = None) -> int:
         print_worker_result(run_step_worker(args))
         return 0
     results = []
-    for preset in (list(PRESETS) if args.preset == "all" else [args.preset]):
+    for preset in (["P1", "P2"] if args.preset == "all" else [args.preset]):
         cmd = [sys.executable, os.path.abspath(__file__), "--worker", "--preset", preset, "--precision",
                str(args.precision), "--warmup", str(args.warmup), "--threads", str(args.threads), "--matmul", args.matmul]
         if args.steps is not None:
             cmd += ["--steps", str(args.steps)]
         cmd.append("--channels-last" if args.channels_last else "--no-channels-last")
+        cmd += ["--device", args.device, "--cudnn-benchmark" if args.cudnn_benchmark else "--no-cudnn-benchmark"]
         rc, result = run_worker(cmd, cwd=Path(__file__).resolve().parent.parent)
         if result is None:
             print(f"train_step: {preset} failed (exit {rc})", file=sys.stderr)

@@ -25,6 +25,7 @@ sys.path.insert(0, str(BENCH))
 import data_loading  # noqa: E402
 import epoch_overhead  # noqa: E402
 import eval_speed  # noqa: E402
+import gpu_check  # noqa: E402
 import inference  # noqa: E402
 import jitter_order  # noqa: E402
 from epoch_timing import EpochTiming  # noqa: E402
@@ -71,6 +72,21 @@ def test_jitter_order_quick(tmp_path, fixture_cache):
     assert 0 <= dist["w1_orders"] < dist["sampling_ref"]
     assert loss["batches"] == 1 and loss["rel_diff_orders"] >= 0 and positive(loss["jitter_draw_ref"])
     assert isinstance(res["within_noise"], bool)
+
+
+def test_gpu_check_tiny(tmp_path, fixture_cache):
+    """The first-GPU script at smoke sizes on the CPU: every part runs and reports its numbers."""
+    res = run_main(gpu_check, ["--tiny", "--cache-dir", str(fixture_cache)], tmp_path)
+    assert res["tiny"] and res["device"] == "cpu"
+    step = res["step"]
+    for name in ("fp32_tf32", "bf16_mixed", "cudnn_benchmark_off", "channels_last_off"):
+        assert positive(step[name]["step_s_median"]) and positive(step[name]["vs_fp32_tf32"]), (name, step[name])
+    assert step["bf16_mixed"]["precision"] == "bf16-mixed" and step["channels_last_off"]["channels_last"] is False
+    data = res["data"]
+    assert data["batches_timed"] == 3 and 0 <= data["data_wait_frac"] <= 1 and positive(data["samples_per_s"])
+    smoke = res["smoke"]
+    assert smoke["rc"] == 0 and positive(smoke["AbsRel"]), smoke
+    assert res["predict"]["results"] and positive(res["wall_s"])
 
 
 def test_data_loading_fixture_layouts(fixture_cache):
