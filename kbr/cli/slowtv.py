@@ -5,7 +5,7 @@ import argparse
 import logging
 import sys
 
-from kbr.slowtv.builder import BuildConfig, build
+from kbr.slowtv.builder import SPLIT_RULES, BuildConfig, build
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,19 +30,32 @@ def main(argv: list[str] | None = None) -> int:
                    help="window length in sampled frames for --keep (default: 250)")
     b.add_argument("--colmap-frames", type=int, default=200,
                    help="consecutive kept frames given to COLMAP to estimate the camera (default: 200)")
-    b.add_argument("--colmap-attempts", type=int, default=3,
-                   help="COLMAP tries from different start frames before a sequence is skipped (default: 3)")
+    b.add_argument("--colmap-windows", type=int, default=3,
+                   help="windows of --colmap-frames frames, spread over the video, whose COLMAP cameras must agree "
+                        "(default: 3)")
+    b.add_argument("--colmap-attempts", type=int, default=6,
+                   help="COLMAP windows in all before a sequence whose estimates disagree is skipped (default: 6)")
     b.add_argument("--val-gap", type=int, default=100,
-                   help="frames left out between each sequence's train and val (last 10%%) frames (default: 100)")
-    b.add_argument("--category-file", default=None,
-                   help="text file with one category per video, in --videos order, used for the per-category "
-                        "splits (default: every video 'Natural')")
+                   help="frames left out on each side of the train/val boundary (official rule) or before the "
+                        "val frames (tail rule) (default: 100)")
+    b.add_argument("--split-rule", choices=SPLIT_RULES, default="official",
+                   help="official: n = 90%% of a sequence's frames, train = [:n - gap], val = [n + gap:], as the "
+                        "official export; tail: val = the last 10%%, train up to gap frames before (default: official)")
+    cats = b.add_mutually_exclusive_group(required=True)
+    cats.add_argument("--category-file", default=None,
+                      help="text file with one category per video, in --videos order: Natural, Driving or "
+                           "Underwater, optionally with -subcategory (Natural-Snow). It sets each sequence's support "
+                           "offsets in training (driving +-1, the others +-1..5) and the per-category splits")
+    cats.add_argument("--category", default=None,
+                      help="one category for every video instead of --category-file (e.g. Natural)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     cfg = BuildConfig(fps=args.fps, trim_s=args.trim_s, keep=args.keep, every=args.every,
-                      colmap_frames=args.colmap_frames, colmap_attempts=args.colmap_attempts, val_gap=args.val_gap)
+                      colmap_frames=args.colmap_frames, colmap_windows=args.colmap_windows,
+                      colmap_attempts=args.colmap_attempts, val_gap=args.val_gap,
+                      split_rule=args.split_rule)
     try:
-        status = build(args.videos, args.out, cfg, args.category_file)
+        status = build(args.videos, args.out, cfg, args.category_file, category=args.category)
     except (FileNotFoundError, ValueError) as e:
         print(f"kbr-slowtv: error: {e}", file=sys.stderr)
         return 2
