@@ -1,6 +1,5 @@
 """SlowTV builder decisions that need no COLMAP run: categories, the split rules, the COLMAP windows,
 and the agreement of several windows' cameras (COLMAP replaced by a stand-in with known answers)."""
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -164,16 +164,19 @@ def test_two_task_job_keeps_one_set_of_books(tiny_synthetic, tmp_path):
 
 
 def test_plain_sbatch_job_resumes_after_requeue_and_warning(tiny_synthetic, tmp_path):
-    """docker/kbr.sbatch without a container (KBR_PYTHON) on the real SLURM: `scontrol requeue` once
-    its first step checkpoint is written, then the USR2 warning (what --signal=USR2@300 sends before
-    the time limit; kbr saves last.ckpt after the step and requeues the job itself). The job runs three
+    """docker/kbr.sbatch without a container (KBR_PYTHON), 2 data-loader workers, on the real SLURM:
+    `scontrol requeue` once its first step checkpoint is written, then the USR2 warning (what
+    --signal=USR2@300 sends before the time limit; kbr saves last.ckpt after the step and requeues
+    the job itself). The job runs three
     times in one run folder, resumes twice and ends bit-identical to an uninterrupted run."""
     require_slurm()
     runs = tmp_path / "runs"
     slow = ["+callbacks.slow._target_=train_hooks.SleepPerStep", "+callbacks.slow.seconds=3"]
     env = {**_env(), "KBR_PYTHON": sys.executable, "KBR_RUNS": str(runs), "KBR_CACHE": str(tmp_path / "cache")}
-    jid = sbatch("--gpus-per-node=0", "--cpus-per-task=1", "--mem=3G", "--time=20", "-o", f"{tmp_path}/%j.out",
-                 str(REPO / "docker" / "kbr.sbatch"), *_train_overrides(tiny_synthetic), *slow, cwd=tmp_path, env=env)
+    # Two data-loader workers (the sweep test above runs one): the reference below runs with one.
+    two = [o.replace("data.num_workers=1", "data.num_workers=2") for o in _train_overrides(tiny_synthetic)]
+    jid = sbatch("--gpus-per-node=0", "--cpus-per-task=2", "--mem=3G", "--time=20", "-o", f"{tmp_path}/%j.out",
+                 str(REPO / "docker" / "kbr.sbatch"), *two, *slow, cwd=tmp_path, env=env)
     try:
         run = wait_for(lambda: next(iter((runs / "sbatch").glob("kbr-*")), None), 120, "the run folder")
         wait_for(lambda: _step(run) >= 2, 240, "the first step checkpoint")
