@@ -45,9 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     cats.add_argument("--category-file", default=None,
                       help="text file with one category per video, in --videos order: Natural, Driving or "
                            "Underwater, optionally with -subcategory (Natural-Snow). It sets each sequence's support "
-                           "offsets in training (driving +-1, the others +-1..5) and the per-category splits")
+                           "offsets in training (driving +-1, the others +-1..5) and the per-category splits "
+                           "(default: none; this or --category is required)")
     cats.add_argument("--category", default=None,
-                      help="one category for every video instead of --category-file (e.g. Natural)")
+                      help="one category for every video instead of --category-file, e.g. Natural (default: none)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     cfg = BuildConfig(fps=args.fps, trim_s=args.trim_s, keep=args.keep, every=args.every,
