@@ -103,7 +103,8 @@ def noise_frame(rng: np.random.Generator, h: int, w: int, beta: float = 0.65) ->
 
 def rendered_frame(rng: np.random.Generator, h: int, w: int, kind: str) -> np.ndarray:
     """RGB uint8 ray-cast view of a random embedded-dataset scene ('natural' or 'driving')."""
-    from kbr.data.synthetic.scene import random_scene, random_trajectory
+    from kbr.data.synthetic.scene import random_scene
+    from kbr.data.synthetic.trajectory import random_trajectory
 
     scene = random_scene(rng, kind, 10.0)
     pose = random_trajectory(rng, kind, 1)[0]

@@ -16,7 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from kbr.data.synthetic.scene import random_scene, random_trajectory
+from kbr.data.synthetic.scene import random_scene
+from kbr.data.synthetic.trajectory import random_trajectory
 
 
 def main() -> None:

@@ -229,7 +229,7 @@ def test_learning_disparity_correlation_and_sky_order():
 
 
 def _pose(yaw_deg: float, pitch_deg: float, t) -> np.ndarray:
-    from kbr.data.synthetic.scene import euler_to_matrix
+    from kbr.data.synthetic.trajectory import euler_to_matrix
 
     T = np.eye(4)
     T[:3, :3] = euler_to_matrix(np.radians(yaw_deg), np.radians(pitch_deg), 0.0)

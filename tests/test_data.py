@@ -6,7 +6,8 @@ import torch
 
 from kbr.data.base import SlowTVDataset, read_intrinsics
 from kbr.data.sampler import GroupedBatchSampler
-from kbr.data.synthetic.scene import random_scene, random_trajectory
+from kbr.data.synthetic.scene import random_scene
+from kbr.data.synthetic.trajectory import random_trajectory
 from kbr.geometry import warp_image
 from kbr.losses import photometric_loss
 

@@ -8,7 +8,8 @@ import pytest
 pycolmap = pytest.importorskip("pycolmap")
 
 from kbr.cli.slowtv import main as slowtv_main  # noqa: E402
-from kbr.data.synthetic.scene import random_scene, random_trajectory  # noqa: E402
+from kbr.data.synthetic.scene import random_scene  # noqa: E402
+from kbr.data.synthetic.trajectory import random_trajectory  # noqa: E402
 from kbr.slowtv.builder import BuildConfig, BuildError, build, extract_frames  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("test_slowtv_builder")   # one worker: the COLMAP reconstruction is built once

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from kbr.data.synthetic.scene import Scene, euler_to_matrix, random_scene
+from kbr.data.synthetic.scene import Scene, random_scene
+from kbr.data.synthetic.trajectory import euler_to_matrix
 from kbr.geometry import warp_image
 from kbr.losses import photometric_loss
 
@@ -92,7 +93,7 @@ def test_camera_sway_rotates_between_frames_and_keeps_the_path(kind):
     about a degree at the steepest, enough to move the sky at infinity by pixels: driving without
     sway turns by a tenth or two of a degree, under half a pixel at the demo size: the sky stays still and is
     automasked whatever its depth."""
-    from kbr.data.synthetic.scene import random_trajectory
+    from kbr.data.synthetic.trajectory import random_trajectory
 
     def turn_deg(P):   # rotation angle between consecutive camera orientations
         R = np.einsum("nji,njk->nik", P[:-1, :3, :3], P[1:, :3, :3])

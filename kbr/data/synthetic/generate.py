@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 import yaml
 
-from kbr.data.synthetic.scene import random_scene, random_trajectory
+from kbr.data.synthetic.scene import random_scene
+from kbr.data.synthetic.trajectory import random_trajectory
 
 log = logging.getLogger(__name__)
 
