@@ -121,12 +121,10 @@ def main(argv: list[str] | None = None) -> int:
         i, _, ar = k
         if ar is None:
             continue
-        x = official.load(i, np.random.default_rng(k[1]), None)["imgs"]   # the same draws, not resized
-        if ar.crop is not None:
-            h, w = x.shape[-2:]
-            ch, cw = ar.crop
-            y0, x0 = int(h / 2 - ch / 2), int(w / 2 - cw / 2)
-            x = x[..., y0:y0 + ch, x0:x0 + cw]
+        full = official.load(i, np.random.default_rng(k[1]), None)   # the same draws, not resized
+        x = full["imgs"]
+        if ar.crop is not None:   # AR-Aug's own crop, without its resize
+            x, _ = official.ar_aug.apply(x, full["K"], type(ar)(ar.crop, ar.crop))
         r0 = F.interpolate(x, size=ar.out_shape, mode="bilinear", align_corners=False)
         r1 = F.interpolate(x, size=ar.out_shape, mode="bilinear", align_corners=False, antialias=True)
         interp.append(float((r0 - r1).abs().mean() * 255))

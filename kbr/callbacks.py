@@ -4,6 +4,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import time
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -188,9 +189,7 @@ class CheckpointOnSignal(L.Callback):
     def _requeue_with_scontrol(trainer) -> None:
         import subprocess
 
-        job = os.environ.get("SLURM_ARRAY_JOB_ID") and (
-            f"{os.environ['SLURM_ARRAY_JOB_ID']}_{os.environ.get('SLURM_ARRAY_TASK_ID', '')}")
-        job = job or os.environ.get("SLURM_JOB_ID")
+        job = os.environ.get("SLURM_JOB_ID")   # an array task's own id: requeues that task only
         if not job or not trainer.is_global_zero:
             return
         r = subprocess.run(["scontrol", "requeue", job], capture_output=True, text=True)
@@ -241,33 +240,20 @@ class DataWaitLog(L.Callback):
     made a device tensor is a blocking copy."""
 
     def __init__(self):
-        self._wait0 = self._t0 = None
-        self._batches0 = 0
-
-    def _loader(self, trainer):
-        loader = trainer.train_dataloader
-        return loader if hasattr(loader, "wait_s") else None
+        self._t0, self._wait0, self._batches0 = None, 0.0, 0
 
     def on_train_epoch_start(self, trainer, pl_module) -> None:
-        loader = self._loader(trainer)
-        if loader is not None:
-            self._wait0, self._batches0 = loader.wait_s, loader.batches_served
-        self._t0 = None   # the epoch's first wait includes the workers' start-up: measured from there on
+        self._t0 = None   # the epoch's first wait includes the workers' start-up: measured after it
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        import time
-
-        loader = self._loader(trainer)
-        if loader is None:
+        loader = trainer.train_dataloader
+        if not hasattr(loader, "wait_s"):
             return
         now = time.perf_counter()
-        if self._t0 is None:
-            self._t0, self._wait0, self._batches0 = now, loader.wait_s, loader.batches_served
-            return
-        if not is_logging_step(trainer):
+        if self._t0 is not None and not is_logging_step(trainer):
             return
         n = loader.batches_served - self._batches0
-        if n > 0 and now > self._t0:
+        if self._t0 is not None and n > 0:
             wait = loader.wait_s - self._wait0
             bs = int(batch["imgs"].shape[0]) if isinstance(batch, dict) and "imgs" in batch else 1
             pl_module.log("train/data_wait_s", wait / n, batch_size=bs)
@@ -294,7 +280,7 @@ class ProgressBar(RichProgressBar):
         self._skip_metrics = False
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        every = max(1, self.metrics_every_n_steps or trainer.log_every_n_steps or 1)
+        every = max(1, self.metrics_every_n_steps or trainer.log_every_n_steps)
         self._skip_metrics = (batch_idx + 1) % every != 0
         try:
             super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)

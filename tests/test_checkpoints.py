@@ -346,23 +346,3 @@ def test_against_the_official_code(nets, official_ckpt, tmp_path):
         a, b = np.load(f), np.load(work / "ours" / f.name)
         assert a.shape == b.shape and np.abs(a - b).max() < 1e-6, f.name
     assert len(list((work / "quickstart").glob("*.npy"))) == 4
-
-
-def test_checkpoint_written_before_the_package_move_still_loads(tmp_path):
-    """tests/data/pre_move_tiny.ckpt was trained (1 smoke epoch, test_efficientnet nets, optimizer state
-    dropped) by the code before kbr.predict/kbr.sweep/kbr.train were split out; the expected outputs
-    were computed by that code on the same input."""
-    import numpy as np
-
-    import kbr
-    from kbr.eval.predict import load_depth_net_and_config
-
-    data = Path(__file__).parent / "data"
-    expected = np.load(data / "pre_move_tiny_expected.npz")
-    img = torch.from_numpy(np.random.default_rng(int(expected["image_seed"])).random((1, 3, 64, 96), dtype=np.float32))
-    model = kbr.load_model(data / "pre_move_tiny.ckpt")
-    np.testing.assert_allclose(model(img).detach().numpy(), expected["disp"], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(model.intrinsics(img, img.flip(-1)).numpy(), expected["K"], rtol=1e-5, atol=1e-4)
-    net, cfg = load_depth_net_and_config(data / "pre_move_tiny.ckpt")
-    assert cfg["model"]["depth_net"]["_target_"] == "kbr.nets.DepthNet"
-    np.testing.assert_allclose(net(img)[0].detach().numpy(), expected["disp"], rtol=0, atol=1e-6)

@@ -260,16 +260,15 @@ class VideoDataset(Dataset):
         if ar is not None and self.ar_aug is None:
             raise RuntimeError(f"{self.name}: the sampler sent an AR-Aug draw but no AspectRatioAug is attached")
         late = ar is not None and self.augment.jitter_after_ar_aug
-        jittered = clean if jitter_seed is None or late else self.augment.jiggle(clean, jitter_seed)
-        if ar is not None:
-            if jittered is clean:
-                clean, K = self.ar_aug.apply(clean, K, ar)
-                jittered = clean
-            else:
-                both, K = self.ar_aug.apply(torch.cat([clean, jittered]), K, ar)
-                clean, jittered = both.chunk(2)
+        jittered = None if jitter_seed is None or late else self.augment.jiggle(clean, jitter_seed)
+        if ar is not None and jittered is None:
+            clean, K = self.ar_aug.apply(clean, K, ar)
+        elif ar is not None:
+            both, K = self.ar_aug.apply(torch.cat([clean, jittered]), K, ar)
+            clean, jittered = both.chunk(2)
         if jitter_seed is not None and late:
             jittered = self.augment.jiggle(clean, jitter_seed)
+        jittered = clean if jittered is None else jittered
         return {"imgs": clean, "imgs_aug": jittered, "K": K, "offsets": torch.tensor([-k, k]), "index": i}
 
     def _redraw(self, i: int, rng: np.random.Generator) -> int:
