@@ -26,7 +26,7 @@ def render_video(path: Path, seed: int = 11) -> Path:
     scene.sky = None
     poses = random_trajectory(rng, "natural", N_SRC)
     # A sideways sway of +-1 m on top of the walk: the parallax pins the focal length. On the plain
-    # forward walk COLMAP's focal length from 40 (or 60) frames was bimodal, within 3 % or 53-66 % short,
+    # forward walk COLMAP's focal length from 40 (or 60) frames was bimodal, within 3 % or 53-65 % short,
     # from one run of a window to the next; with the sway every window of 2 x 3 runs was within 3 %.
     poses[:, 0, 3] += 1.0 * np.sin(4 * np.pi * np.arange(N_SRC) / N_SRC)
     K = np.array([[FOCAL, 0, (W - 1) / 2], [0, FOCAL, (H - 1) / 2], [0, 0, 1.0]])
