@@ -43,6 +43,10 @@ def run(cfg: DictConfig) -> dict:
 
     L.seed_everything(cfg.seed, workers=True)
     use_allocated_cpus()
+    if cfg.get("keep_freed_memory", True):
+        from kbr.malloc import keep_freed_memory
+
+        keep_freed_memory()   # before the data-loader workers fork: they inherit it
     torch.set_float32_matmul_precision(cfg.get("matmul_precision", "highest"))
     if torch.backends.cudnn.is_available():
         # Off unless the trainer turns it on (trainer.benchmark; preset=paper: on, as the official code).

@@ -39,6 +39,9 @@ checkpoint_every_n_steps: 50     # also refresh last.ckpt every N optimizer step
 # the world size (kbr.train.split_global_batch); null: both stay as configured. preset=paper: 8.
 global_batch: null
 matmul_precision: highest
+# glibc's malloc keeps freed blocks for reuse instead of unmapping them (kbr/malloc.py): the CPU demo's
+# step 1.3x faster, the same numbers; the resident memory stays at its peak.
+keep_freed_memory: true
 # Who requeues a SLURM job that is preempted or hits its time limit: submitit (hydra/launcher=slurm,
 # it answers SIGUSR2 with a requeue; Lightning's auto-requeue is off), scontrol (plain sbatch scripts
 # such as docker/kbr.sbatch: on SIGUSR2 kbr saves last.ckpt after the step, runs `scontrol requeue`
