@@ -128,7 +128,6 @@ def network_flops(model, batch: dict) -> dict:
     """FLOPs of one forward and backward of the depth and pose networks on ``batch`` (the training
     step's calls: the target through the depth network, every (target, support) pair through the
     pose network), and their wall time alone (median of 3 after one untimed)."""
-    import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     x, sup, off = batch["imgs_aug"][:, 0], batch["imgs_aug"][:, 1:], batch["offsets"]

@@ -28,6 +28,7 @@ import eval_speed  # noqa: E402
 import gpu_check  # noqa: E402
 import inference  # noqa: E402
 import jitter_order  # noqa: E402
+import train_step  # noqa: E402
 from epoch_timing import EpochTiming  # noqa: E402
 
 
@@ -87,6 +88,24 @@ def test_gpu_check_tiny(tmp_path, fixture_cache):
     smoke = res["smoke"]
     assert smoke["rc"] == 0 and positive(smoke["AbsRel"]), smoke
     assert res["predict"]["results"] and positive(res["wall_s"])
+
+
+def test_train_step_demo_smoke(tmp_path, monkeypatch):
+    """The demo preset composes the default configuration (KBR_SMOKE=1: its tiny render and frames) and
+    reports the five-part split, the networks' FLOPs and the fixed-batch loss."""
+    monkeypatch.setenv("KBR_SMOKE", "1")
+    res = run_main(train_step, ["--preset", "demo", "--steps", "2", "--warmup", "1", "--data-root",
+                                str(tmp_path / "data"), "--out-dir", str(tmp_path / "run")], tmp_path)
+    (r,) = res
+    assert r["preset"] == "demo" and r["depth"] == "resnet10t" and r["pose"] == "regnetx_002"
+    assert sorted(r["shape"]) == [64, 96] and r["batch_size"] == 2 and r["supports"] == 2 and r["keep_freed_memory"] is True
+    assert set(r["split_s_median"]) >= {"data_wait", "forward", "loss", "backward", "optimiser"}
+    assert all(positive(r["split_s_median"][k]) for k in ("data_wait", "forward", "backward", "optimiser"))
+    f = r["flops"]
+    assert positive(f["depth"]["gflop_fwd_bwd"]) and positive(f["pose"]["gflop_fwd_bwd"])
+    assert f["gflop_per_step"] == pytest.approx(f["depth"]["gflop_fwd_bwd"] + f["pose"]["gflop_fwd_bwd"])
+    assert f["achieved_gflops"] == pytest.approx(f["gflop_per_step"] / f["networks_s"])
+    assert positive(r["fixed_batch_loss"]) and len(r["losses"]) == 3 and positive(r["step_s_median"])
 
 
 def test_data_loading_fixture_layouts(fixture_cache):
