@@ -209,3 +209,15 @@ def test_validation_gets_at_most_two_workers():
     assert VideoDataModule(dataset=None, num_workers=1).val_num_workers == 1
     assert VideoDataModule(dataset=None, num_workers=0).val_num_workers == 0
     assert VideoDataModule(dataset=None, num_workers=8, val_num_workers=1).val_num_workers == 1
+
+
+def test_render_processes_start_with_one_blas_thread(monkeypatch):
+    import os
+
+    from kbr.data.synthetic.generate import BLAS_THREAD_VARS, one_blas_thread_per_process
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    with one_blas_thread_per_process():
+        assert all(os.environ[k] == "1" for k in BLAS_THREAD_VARS)
+    assert os.environ["OMP_NUM_THREADS"] == "7" and "OPENBLAS_NUM_THREADS" not in os.environ

@@ -116,3 +116,32 @@ def test_camera_sway_rotates_between_frames_and_keeps_the_path(kind):
     b, db = open_sky.render(_K(), sway[i + 1], H, W)
     both = (da == 0) & (db == 0)
     assert both.mean() > 0.1 and np.abs(a[both] - b[both]).mean() > 5e-3
+
+
+def test_objects_behind_the_camera_are_culled_without_changing_the_render():
+    """Boxes, rocks and trunks wholly behind the camera plane are skipped (kbr.data.synthetic.scene's
+    culling); the frame is the same as that of the world without them, and an object straddling the
+    camera plane is still drawn."""
+    import copy
+
+    scene = random_scene(np.random.default_rng(3), "natural", 60.0)
+    pose = _pose(0, 0, 0, (0.0, -1.5, 30.0))
+    rgb, depth = scene.render(_K(), pose, H, W)
+
+    def ahead(lo, hi):
+        return hi[2] > 30.0 - 1e-3
+    front = copy.copy(scene)
+    front.boxes = [b for b in scene.boxes if ahead(b[0], b[1])]
+    front.spheres = [s for s in scene.spheres if ahead(s[0] - s[1], s[0] + s[1])]
+    front.cylinders = [c for c in scene.cylinders if ahead(None, np.array([0, 0, c[0][1] + c[1]]))]
+    dropped = (len(scene.boxes) + len(scene.spheres) + len(scene.cylinders)
+               - len(front.boxes) - len(front.spheres) - len(front.cylinders))
+    assert dropped > 10
+    rgb2, depth2 = front.render(_K(), pose, H, W)
+    np.testing.assert_array_equal(rgb, rgb2)
+    np.testing.assert_array_equal(depth, depth2)
+
+    straddling = copy.copy(front)
+    straddling.boxes = front.boxes + [(np.array([0.5, -3.0, 25.0]), np.array([2.5, 0.0, 34.0]), scene.ground)]
+    _, depth3 = straddling.render(_K(), pose, H, W)
+    assert ((depth3 > 0) & (depth3 < 4.0) & (depth3 != depth)).sum() > 20

@@ -17,6 +17,7 @@ import multiprocessing as mp
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -100,6 +101,26 @@ def _render_one(job) -> tuple[str, str, dict[str, list[str]]]:
     return seq, kind, parts
 
 
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def one_blas_thread_per_process():
+    """Spawned render processes start with one BLAS thread each (they read the environment at
+    start-up): one process per core, each with a BLAS pool as large as the machine, spun 4 threads on
+    2 cores and took 39 s instead of 22 s to render the default dataset, with the same bytes."""
+    saved = {k: os.environ.get(k) for k in BLAS_THREAD_VARS}
+    os.environ.update({k: "1" for k in BLAS_THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def generate(root: str | Path, cfg: SyntheticConfig | None = None) -> Path:
     """Render the dataset into ``root`` (atomically: into a temporary folder, then renamed)."""
     cfg = cfg or SyntheticConfig()
@@ -120,7 +141,7 @@ def generate(root: str | Path, cfg: SyntheticConfig | None = None) -> Path:
         # Sequences are independent and seeded by (seed, index): rendering them in parallel
         # gives the same bytes as rendering them in order.
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers) as pool:
+        with one_blas_thread_per_process(), ctx.Pool(workers) as pool:
             results = pool.map(_render_one, jobs)
     else:
         results = [_render_one(j) for j in jobs]

@@ -187,9 +187,12 @@ class Scene:
         def candidates(lo, hi):
             """Pixels whose rays may hit the world box [lo, hi]: the bounding rectangle of its
             projected corners (exact culling: a convex box in front of the camera projects inside
-            it). None means every pixel (the box straddles the camera plane)."""
+            it). None means every pixel (the box straddles the camera plane); none when it lies
+            wholly behind it (a hit at ray parameter t > 1e-4 has camera depth t)."""
             corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
             cam = (corners - o) @ Rt.T
+            if (cam[:, 2] <= 1e-6).all():
+                return np.empty(0, int)
             if (cam[:, 2] <= 1e-6).any():
                 return None
             uv = cam[:, :2] / cam[:, 2:] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
