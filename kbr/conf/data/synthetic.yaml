@@ -1,4 +1,4 @@
-# The embedded SlowTV-like procedural dataset, rendered on first use (about a minute on 2 cores).
+# The embedded SlowTV-like procedural dataset, rendered on first use (about 20 s on 2 cores).
 _target_: kbr.datamodule.VideoDataModule
 name: synthetic
 prepare:

@@ -191,7 +191,7 @@ def _ensure(root: Path, cfg: SyntheticConfig) -> Path:
     if root.exists() and any(root.iterdir()):
         raise ValueError(f"'{root}' exists but has no meta.yaml: not a finished synthetic dataset. "
                          "Remove it (it may be an interrupted generation) or choose another data.root.")
-    log.info("Generating the embedded synthetic dataset into %s (one-off, about a minute)", root)
+    log.info("Generating the embedded synthetic dataset into %s (one-off, about 20 s on 2 cores)", root)
     t = time.time()
     generate(root, cfg)
     log.info("Synthetic dataset ready in %.1fs", time.time() - t)
