@@ -113,11 +113,10 @@ def step_timer(t: dict, rows: list, losses: list, depth_t: NetTimer, pose_t: Net
 
         def on_train_batch_end(self, trainer, pl_module, outputs, b, i):
             end = self.last_end = now(cuda)
-            nets = sum(depth_t.times[self.n_depth:]) + sum(pose_t.times[self.n_pose:])
-            rows.append({"step": end - t["start"], "data_wait": t["wait"], "forward": nets,
-                         "loss": t["bwd0"] - t["start"] - nets, "backward": t["bwd1"] - t["bwd0"],
-                         "optimiser": end - t["opt0"], "depth_fwd": sum(depth_t.times[self.n_depth:]),
-                         "pose_fwd": sum(pose_t.times[self.n_pose:])})
+            depth, pose = sum(depth_t.times[self.n_depth:]), sum(pose_t.times[self.n_pose:])
+            rows.append({"step": end - t["start"], "data_wait": t["wait"], "forward": depth + pose,
+                         "loss": t["bwd0"] - t["start"] - depth - pose, "backward": t["bwd1"] - t["bwd0"],
+                         "optimiser": end - t["opt0"], "depth_fwd": depth, "pose_fwd": pose})
             print(f"[{label}] step {len(rows)}/{total}: {rows[-1]['step']:.3f} s (rss {peak_rss_mib():.0f} MiB)",
                   file=sys.stderr, flush=True)
 
