@@ -147,6 +147,38 @@ def results_path(cfg, run_dir: Path, dataset: str, ckpt: Path, align, protocol: 
     return protocol_path(base / f"{dataset}_{ckpt.stem}_{align}.yaml", protocol)
 
 
+def network_shape(shape) -> tuple[int, int]:
+    """An eval config's network input ``shape`` (h, w); under KBR_SMOKE=1 a third of it (multiples
+    of 32, at least 64)."""
+    from kbr.config import smoke_enabled
+
+    shape = tuple(int(v) for v in shape)
+    if smoke_enabled():
+        shape = tuple(max(64, 32 * round(v / 96)) for v in shape)
+    return shape
+
+
+def dataset_eval_config(name: str, paths: dict, **keys):
+    """What ``kbr-eval eval=<name>`` composes (conf/evaluate.yaml's defaults, conf/eval/<name>.yaml,
+    ``paths``) with ``keys`` (``ckpt``, ``align``, ...) merged on, for use inside a training job.
+
+    The files are read directly, not through a second Hydra compose, which would reset a running
+    multirun's Hydra state. FileNotFoundError (naming the known datasets) for an unknown name.
+    """
+    from omegaconf import OmegaConf
+
+    from kbr.config import CONFIG_DIR
+
+    f = CONFIG_DIR / "eval" / f"{name}.yaml"
+    if not f.is_file():
+        raise FileNotFoundError(f"unknown evaluation dataset '{name}' (no {f}); available: "
+                                f"{sorted(p.stem for p in (CONFIG_DIR / 'eval').glob('*.yaml'))}")
+    defaults = OmegaConf.load(CONFIG_DIR / "evaluate.yaml")
+    for key in ("defaults", "hydra"):
+        defaults.pop(key)
+    return OmegaConf.merge(defaults, {"paths": paths, "eval": OmegaConf.load(f), **keys})
+
+
 def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     """The checkpoint mode; returns {align: mean metrics} (also written to the results files).
 
@@ -156,7 +188,7 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     import torch
     from omegaconf import OmegaConf
 
-    from kbr.config import eval_limit, smoke_enabled
+    from kbr.config import eval_limit
     from kbr.eval.cache import ensure_predictions, ensure_targets
     from kbr.eval.datasets import instantiate_dataset
     from kbr.eval.predict import load_depth_net_and_config, predict_dataset, prediction_depth_range
@@ -195,9 +227,7 @@ def evaluate_checkpoint(cfg) -> dict[str, dict[str, float]]:
     else:
         names = [ds.item_name(i) for i in range(len(ds))]
 
-    shape = tuple(int(v) for v in ev.shape)
-    if smoke_enabled():   # KBR_SMOKE=1: a third of the network input size (multiples of 32, at least 64)
-        shape = tuple(max(64, 32 * round(v / 96)) for v in shape)
+    shape = network_shape(ev.shape)
 
     def predict():
         device = cfg.device if cfg.device != "auto" else ("cuda" if torch.cuda.is_available() else "cpu")

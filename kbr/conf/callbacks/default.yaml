@@ -24,3 +24,13 @@ best_checkpoint:
 # Rich progress bar; its metrics are read every log_every_n_steps batches (each read is a host sync).
 progress:
   _target_: kbr.callbacks.ProgressBar
+# Learning curves with ground truth (kbr/periodic_eval.py): at step 0 and every data.eval.every_n_epochs
+# epochs, the depth network on the first data.eval.every_n_images images of the data's test split and of
+# each data.eval.datasets entry, logged as zero_shot/<dataset>/<align>/<metric> (rank 0; the RNG streams
+# restored: the weights are bit-identical to a run without it). every_n_epochs null or 0: off.
+periodic_eval:
+  _target_: kbr.periodic_eval.PeriodicEval
+  every_n_epochs: ${oc.select:data.eval.every_n_epochs,null}
+  n_images: ${oc.select:data.eval.every_n_images,100}
+  paths: ${paths}           # the conf/eval datasets' folders
+  at_start: true            # also at step 0 of a fresh run: the curve's start

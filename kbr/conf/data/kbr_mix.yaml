@@ -62,3 +62,7 @@ eval:
   # Datasets not on disk are reported and skipped.
   datasets: [kitti_eigen_zhou, mc, syns_val]
   aligns: [lsqr, median]
+  # Learning curves (callbacks.periodic_eval) on the first every_n_images images of each dataset above:
+  # off here (preset=paper says why); every_n_epochs: N turns them on.
+  every_n_epochs: null
+  every_n_images: 100

@@ -43,3 +43,8 @@ eval:
   min_depth: 0.001
   max_depth: 100
   aligns: [lsqr, median]
+  # Learning curves (callbacks.periodic_eval): the first every_n_images test images (all 48 here) every
+  # every_n_epochs epochs and at step 0, logged as zero_shot/synthetic/<align>/<metric>; null: off.
+  # 1.1-1.4 s per evaluation on 2 CPU cores against 72 s per demo epoch, ~2 % (docs/configuration.md).
+  every_n_epochs: 1
+  every_n_images: 100

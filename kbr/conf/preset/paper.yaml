@@ -16,3 +16,9 @@ trainer:
   benchmark: true
 matmul_precision: high          # official cfg: TF32 matmuls on Ampere and newer GPUs
 checkpoint_every_n_steps: 1000   # about every 10 minutes on one GPU: requeued jobs lose little
+data:
+  eval:
+    # Learning curves during training (callbacks.periodic_eval) off: their cost on a GPU (100 images of
+    # each zero-shot dataset per evaluation) is not measured yet against the rule that they take at most
+    # ~5 % of an epoch. data.eval.every_n_epochs=1 turns them on.
+    every_n_epochs: null

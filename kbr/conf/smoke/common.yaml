@@ -16,3 +16,5 @@ model:
   depth_net: {pretrained: false}
   pose_net: {pretrained: false}
 checkpoint_every_n_steps: 1
+data:
+  eval: {every_n_images: 4}   # the learning curves' evaluations, when on: a few images, as kbr-eval's limit
