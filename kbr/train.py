@@ -10,7 +10,6 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from kbr.config import CONFIG_DIR
 from kbr.io import use_allocated_cpus
 
 log = logging.getLogger("kbr.train")
@@ -166,7 +165,9 @@ def fit_and_evaluate(cfg: DictConfig, model, datamodule, logger, out_dir: Path, 
         zs = evaluate_zero_shot(cfg, out_dir, zero_shot, list(datamodule.eval_cfg.get("aligns", ["lsqr"])))
         results.update(zs)
         if logger and hasattr(logger, "log_metrics") and zs:
-            logger.log_metrics({f"zero_shot/{key}/{m}": v for key, ms in zs.items() for m, v in ms.items()})
+            # At the last step (no step: the CSV logger would take its row count, a point off the curve).
+            logger.log_metrics({f"zero_shot/{key}/{m}": v for key, ms in zs.items() for m, v in ms.items()},
+                               step=trainer.global_step)
     if cfg.get("evaluate", True) and datamodule.test_mode is None:
         if not zero_shot:
             log.info("data '%s' has no test split with ground truth: evaluate with kbr-eval", datamodule.name)
@@ -181,9 +182,38 @@ def fit_and_evaluate(cfg: DictConfig, model, datamodule, logger, out_dir: Path, 
             path = write_results(metrics, out_dir / "results" / f"{datamodule.name}_last_{align}.yaml")
             log.info("wrote %s", path)
         print(format_results(results, datamodule.name))
+        write_test_panel(model.depth_net, datamodule.test_items(), out_dir / "viz" / "test_frames.png",
+                         n_pixels=int(ev.get("n_pixels", 384 * 640)), device=device)
         if logger and hasattr(logger, "log_metrics"):
-            logger.log_metrics({f"test/{a}/{k}": v for a, m in results.items() for k, v in m.items()})
+            logger.log_metrics({f"test/{a}/{k}": v for a, m in results.items() for k, v in m.items()},
+                               step=trainer.global_step)
+    if logger and hasattr(logger, "save"):
+        logger.save()   # the CSV logger wrote metrics.csv at the end of fit: the final metrics were never saved
     return results
+
+
+def write_test_panel(depth_net, items, path: Path, n_pixels: int, device, n: int = 4) -> Path | None:
+    """``viz/test_frames.png``: image | predicted disparity | ground-truth disparity for the first ``n``
+    test frames, the same frames for every run (kbr-report sets the variants side by side). A failure
+    is logged: the results are written already."""
+    import itertools
+
+    from kbr.eval.evaluate import predict_disparity
+    from kbr.viz import prediction_panel, save_png
+
+    try:
+        was_training = depth_net.training
+        depth_net.eval()
+        rows = [(it["image"], predict_disparity(depth_net, it["image"], n_pixels, device), it.get("depth"))
+                for it in itertools.islice(items, n)]
+        depth_net.train(was_training)
+        if not rows:
+            return None
+        save_png(prediction_panel(rows), path)
+        return path
+    except Exception as e:  # noqa: BLE001 - a picture must not fail a finished run
+        log.error("could not write the test-frame panel %s: %s", path, e)
+        return None
 
 
 def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], aligns: list[str]) -> dict:
@@ -193,26 +223,20 @@ def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], alig
     the running multirun's Hydra state). A dataset that is missing or fails is logged and skipped:
     a finished training run is never lost to an evaluation problem.
     """
-    from kbr.eval.pipeline import evaluate_checkpoint
+    from kbr.eval.pipeline import dataset_eval_config, evaluate_checkpoint
 
     ckpt = out_dir / "checkpoints" / "last.ckpt"
     if not ckpt.is_file():
         log.error("no %s to evaluate", ckpt)
         return {}
     paths = OmegaConf.to_container(cfg.paths, resolve=True)
-    # The kbr-eval defaults (device, batch size, targets folder, ...) from their one place.
-    defaults = OmegaConf.load(CONFIG_DIR / "evaluate.yaml")
-    for key in ("defaults", "hydra"):
-        defaults.pop(key)
     written = {}
     for name in datasets:
-        f = CONFIG_DIR / "eval" / f"{name}.yaml"
-        if not f.is_file():
-            log.error("unknown evaluation dataset '%s' (no %s); available: %s", name, f,
-                      sorted(p.stem for p in (CONFIG_DIR / "eval").glob("*.yaml")))
+        try:   # the kbr-eval defaults (device, batch size, targets folder, ...) from their one place
+            ecfg = dataset_eval_config(name, paths, ckpt=str(ckpt), align=aligns)
+        except FileNotFoundError as e:
+            log.error("%s", e)
             continue
-        ecfg = OmegaConf.merge(defaults, {"paths": paths, "eval": OmegaConf.load(f), "ckpt": str(ckpt),
-                                          "align": aligns})
         try:
             for align, metrics in evaluate_checkpoint(ecfg).items():
                 written[f"{name}/{align}"] = metrics

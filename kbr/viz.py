@@ -67,3 +67,26 @@ def save_png(rgb: np.ndarray, path: str | Path) -> None:
     with atomic_output(path, keep_suffix=True) as tmp:
         if not cv2.imwrite(str(tmp), rgb[..., ::-1]):
             raise OSError(f"could not write '{path}'")
+
+
+def prediction_panel(items: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]) -> np.ndarray:
+    """Rows of [image | predicted disparity | ground-truth disparity] for (RGB uint8 image, predicted
+    disparity, ground-truth depth or None) triples at the image's size; the ground truth's invalid
+    pixels (depth <= 0) are black. Each disparity is normalised on its own, as the training panels."""
+    rows = []
+    for image, disp, depth in items:
+        h, w = image.shape[:2]
+        d = cv2.resize(np.asarray(disp, np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+        cols = [np.ascontiguousarray(image[..., :3]), colourise_disparity(d)]
+        if depth is not None:
+            z = cv2.resize(np.asarray(depth, np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+            inv = np.where(z > 0, 1.0 / np.maximum(z, 1e-6), 0.0)
+            gt = colourise_disparity(inv)
+            gt[z <= 0] = 0
+            cols.append(gt)
+        row = np.concatenate(cols, axis=1)
+        if rows and row.shape[1] != rows[0].shape[1]:   # frames of other sizes: scaled to the first one's width
+            W = rows[0].shape[1]
+            row = cv2.resize(row, (W, max(1, round(row.shape[0] * W / row.shape[1]))), interpolation=cv2.INTER_AREA)
+        rows.append(row)
+    return np.concatenate(rows, axis=0)

@@ -260,7 +260,7 @@ def test_train_composes_an_experiment_at_paper_scale(install):
         assert cfg["model"][net]["encoder"].startswith("convnext"), cfg["model"][net]
 
 
-@pytest.mark.parametrize("command", ["kbr-eval", "kbr-eval-arrays", "kbr-aggregate", "kbr-predict"])
+@pytest.mark.parametrize("command", ["kbr-eval", "kbr-eval-arrays", "kbr-aggregate", "kbr-predict", "kbr-report"])
 def test_commands_print_their_help(install, command):
     r = install.run(command, "--help", cwd=install.cwd(command))
     out = _check(r, f"{command} --help")

@@ -26,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from kbr.config import SWEPT_KEYS_FILE, swept_keys
 from kbr.io import atomic_write_text, is_writable_dir
+from kbr.sweep.provenance import record_provenance
 from kbr.sweep.runs import write_job_status
 from kbr.sweep.slurm import submit_after_sweep
 from kbr.sweep.table import PAPER_METRICS
@@ -59,12 +60,13 @@ class AggregateSweep(Callback):
     def __init__(self, metrics: list[str] | None = None, ckpt: str = "last", align: str = "lsqr",
                  baseline: str = "base", filename: str = "rank_delta", datasets: list[str] | None = None,
                  with_published: bool = False, every_job: bool = True, lock_timeout: float = 600.0,
-                 slurm_after: bool = False, sbatch_args: list[str] | None = None):
+                 slurm_after: bool = False, sbatch_args: list[str] | None = None, report: bool = True):
         self.metrics = list(metrics or PAPER_METRICS)
         self.ckpt, self.align, self.baseline, self.filename = ckpt, align, baseline, filename
         self.datasets = list(datasets) if datasets else None
         self.with_published, self.every_job, self.lock_timeout = bool(with_published), every_job, lock_timeout
         self.slurm_after, self.sbatch_args = slurm_after, list(sbatch_args or [])
+        self.report = report
 
     # --- Hydra hooks ---------------------------------------------------------------------------
     def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
@@ -97,7 +99,29 @@ class AggregateSweep(Callback):
             self._write_safely(root, config)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        self._write_safely(Path(config.hydra.sweep.dir), config)
+        root = Path(config.hydra.sweep.dir)
+        self._write_safely(root, config)
+        if self.report:
+            self._report_safely(root, config)
+
+    def _report_safely(self, root: Path, config: DictConfig | None) -> None:
+        """``kbr-report SWEEP --out SWEEP/report`` with this table's settings, and its figures and
+        significance tables on the W&B summary run when the jobs log to W&B."""
+        try:
+            from kbr.report.build import build_report
+            from kbr.report.wandb_report import log_report_to_summary_run, write_report_spec
+
+            with sweep_lock(root, self.lock_timeout):
+                rep = build_report(root, root / "report", datasets=self.datasets, metrics=self.metrics,
+                                   ckpt=self.ckpt, align=self.align, baseline=self.baseline,
+                                   with_published=self.with_published or None, drop_absent_metrics=True)
+                write_report_spec(rep)
+            log.info("Sweep report: %s", root / "report" / "index.html")
+            wb = self.wandb_settings(config)
+            if wb is not None:
+                log_report_to_summary_run(rep, **wb)
+        except Exception as e:  # noqa: BLE001 - the report is a view of the results, never a reason to fail
+            log.error("Could not build the sweep report in %s: %s", root / "report", e)
 
     # --- work ----------------------------------------------------------------------------------
     def _write_safely(self, root: Path, config: DictConfig | None) -> None:
@@ -151,3 +175,5 @@ class RecordSweptKeys(Callback):
             raise SystemExit(2)
         keys = swept_keys(OmegaConf.to_container(config.hydra.overrides.task))
         atomic_write_text(root / SWEPT_KEYS_FILE, yaml.safe_dump(sorted(set(keys))))
+        record_provenance(root)
+

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
+import math
 import os
 import re
 import socket
@@ -62,6 +63,15 @@ def read_results(path: Path) -> dict[str, float]:
     if not isinstance(data, dict):
         raise ValueError(f"results file '{path}' must be a flat mapping of metric name to value")
     return data
+
+
+def as_number(value) -> float:
+    """A results value as a float; NaN for anything that is not a finite number ('n/a', None, inf)."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return math.nan
+    return x if math.isfinite(x) else math.nan
 
 
 def _results_pattern(ckpt: str, align: str) -> re.Pattern:

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.stats import rankdata
 
 from kbr.eval.metrics import metric_direction
-from kbr.sweep.runs import VARIANT_ORDER, discover_runs, expected_runs, read_results, sweep_status
+from kbr.sweep.runs import VARIANT_ORDER, as_number, discover_runs, expected_runs, read_results, sweep_status
 
 log = logging.getLogger(__name__)
 
@@ -193,10 +193,7 @@ def aggregate(root: str | Path, datasets: list[str] | None, metrics: list[str], 
                 if m not in per[d]:
                     missing.append(f"{v}/{seed}: metric '{m}' absent from {d}_{ckpt}_{align}.yaml")
                     continue
-                try:
-                    x = float(per[d][m])
-                except (TypeError, ValueError):
-                    x = math.nan
+                x = as_number(per[d][m])
                 if not math.isfinite(x):
                     missing.append(f"{v}/{seed}: '{m}' in {d}_{ckpt}_{align}.yaml is not finite ({per[d][m]})")
                     continue

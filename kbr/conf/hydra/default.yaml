@@ -23,3 +23,4 @@ callbacks:
     with_published: false   # true: add the paper's rows `KBR paper: <variant>` (+ † outside its seed spread)
     slurm_after: false      # true (hydra/launcher=slurm): the first job also submits an afterany aggregation job
     sbatch_args: []         # for that job, e.g. ["--partition=cpu", "--account=mylab"]
+    report: true            # at the end of the multirun: <sweep>/report/index.html (kbr-report), figures on W&B
