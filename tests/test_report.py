@@ -163,7 +163,8 @@ def test_published_spec_for_wandb(published_report):
     types = [p["type"] for b in spec["blocks"] if b["type"] == "PanelGrid" for p in b["panels"]]
     assert {"WeavePanelSummaryTable", "MediaBrowser", "LinePlot"} <= set(types)
     media = next(p for b in spec["blocks"] if b["type"] == "PanelGrid" for p in b["panels"] if p["type"] == "MediaBrowser")
-    assert media["media_keys"] == ["report/seed_spread", "report/improvement", "report/critical_difference"]
+    assert media["media_keys"] == ["report/figure/seed_spread", "report/figure/improvement",
+                                   "report/figure/critical_difference"]
     wr = pytest.importorskip("wandb_workspaces.reports.v2")
     from kbr.report.wandb_report import report_from_spec
 
@@ -263,3 +264,22 @@ def test_prediction_panel_columns_and_invalid_ground_truth():
     assert right > left                                                    # magma: near (high disparity) is brighter
     two = prediction_panel([(img, disp, depth), (img, disp, depth)])
     assert two.shape == (16, 36, 3)
+
+
+def test_figures_and_significance_go_to_the_summary_run_offline(tmp_path, monkeypatch):
+    """The sweep's W&B summary run gets the report's images and tables (offline: the run's files)."""
+    from kbr.report.build import build_report
+    from kbr.report.wandb_report import log_report_to_summary_run
+    from kbr.tracking import SUMMARY_RUN_ID_FILE
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    root = _copy({"base": ["042", "195"], "fwd": ["042", "195"], "none": ["042", "195"]}, tmp_path / "sweep")
+    rep = build_report(root, root / "report", n_boot=200)
+    run_id = log_report_to_summary_run(rep)
+    assert run_id and (root / SUMMARY_RUN_ID_FILE).read_text().strip() == run_id
+    run_dir = next((root / "wandb").glob(f"offline-run-*-{run_id}"))
+    images = sorted(p.name for p in (run_dir / "files" / "media" / "images" / "report" / "figure").glob("*.png"))
+    assert [n.split("_")[0] for n in images] == ["critical", "improvement", "seed"], images
+    tables = {p.name.split("_")[0] for p in (run_dir / "files" / "media" / "table" / "report" / "table").glob("*.json")}
+    assert tables == {"improvement", "ranks"}

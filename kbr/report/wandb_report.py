@@ -21,8 +21,9 @@ from kbr.sweep.settings import sweep_settings
 from kbr.tracking import sweep_group
 
 SPEC_FILE = "wandb_report.json"
-IMAGE_KEYS = {"seed_spread": "report/seed_spread", "improvement": "report/improvement",
-              "critical_difference": "report/critical_difference"}
+IMAGE_KEYS = {"seed_spread": "report/figure/seed_spread", "improvement": "report/figure/improvement",
+              "critical_difference": "report/figure/critical_difference"}
+TABLE_KEYS = {"improvement": "report/table/improvement", "ranks": "report/table/ranks"}
 
 
 def report_spec(rep, project: str | None = None, entity: str | None = None) -> dict:
@@ -48,7 +49,7 @@ def report_spec(rep, project: str | None = None, entity: str | None = None) -> d
         {"type": "PanelGrid", "runsets": [runset], "panels": [
             {"type": "WeavePanelSummaryTable", "table_name": "rank_delta"},
             {"type": "MediaBrowser", "media_keys": [IMAGE_KEYS[k] for k in IMAGE_KEYS if k in rep.figures]},
-            {"type": "WeavePanelSummaryTable", "table_name": "report/improvement"},
+            {"type": "WeavePanelSummaryTable", "table_name": TABLE_KEYS["improvement"]},
         ]},
         {"type": "P", "text": " ".join(lines) or "No significance statistics (fewer than two variants or seeds)."},
         {"type": "PanelGrid", "runsets": [runset], "panels": [
@@ -110,12 +111,12 @@ def log_report_to_summary_run(rep, project: str | None = None, entity: str | Non
         payload = {key: wandb.Image(str(Path(rep.out) / "figures" / f"{name}.png"))
                    for name, key in IMAGE_KEYS.items() if name in rep.figures}
         if rep.improvements:
-            payload["report/improvement"] = wandb.Table(
+            payload[TABLE_KEYS["improvement"]] = wandb.Table(
                 columns=["variant", "p_improvement", "ci_low", "ci_high", "n_tasks", "decided"],
                 data=[[v, i.point, i.low, i.high, i.n_tasks, i.decided] for v, i in rep.improvements.items()])
         if rep.rank_test is not None:
             rt = rep.rank_test
-            payload["report/ranks"] = wandb.Table(
+            payload[TABLE_KEYS["ranks"]] = wandb.Table(
                 columns=["variant", "average_rank", "p_value", "critical_difference"],
                 data=[[v, float(rt.avg_rank[i]), rt.p_value, rt.cd] for i, v in enumerate(rt.variants)])
         run.log(payload)
