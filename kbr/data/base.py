@@ -115,6 +115,18 @@ class VideoDataset(Dataset):
     def image_path(self, seq: str, stem: str) -> Path:
         raise NotImplementedError
 
+    def read_frame(self, seq: str, stem: str, reduce: int = 1) -> np.ndarray:
+        """RGB uint8 (H, W, 3) of one frame; FrameError when it cannot be used. Files by default;
+        kbr.data.shards reads the same bytes from chunked shards instead."""
+        return read_image(self.image_path(seq, stem), reduce)
+
+    def has_frame(self, seq: str, stem: str) -> bool:
+        return self.image_path(seq, stem).is_file()
+
+    def frame_suffix(self, seq: str) -> str:
+        """The frames' file suffix (".png", ".jpg"): whether the DCT-domain reduction applies."""
+        return self.image_path(seq, "0").suffix.lower()
+
     def intrinsics(self, seq: str, stem: str) -> np.ndarray:
         raise NotImplementedError
 
@@ -128,7 +140,7 @@ class VideoDataset(Dataset):
                 self._first_stem = {}
                 for q, st in self.items:
                     self._first_stem.setdefault(q, st)
-            self._native[seq] = read_image(self.image_path(seq, self._first_stem[seq])).shape[:2]
+            self._native[seq] = self.read_frame(seq, self._first_stem[seq]).shape[:2]
         return self._native[seq]
 
     def output_shape(self, seq: str) -> tuple[int, int] | None:
@@ -148,7 +160,7 @@ class VideoDataset(Dataset):
         """
         if self.convention == "official":
             return 1
-        if out_shape is None or self.image_path(seq, "0").suffix.lower() not in (".jpg", ".jpeg"):
+        if out_shape is None or self.frame_suffix(seq) not in (".jpg", ".jpeg"):
             return 1
         h, w = self.native_shape(seq)
         r = 1
@@ -169,7 +181,7 @@ class VideoDataset(Dataset):
         """The stem ``offset`` frames away; FrameError when that frame does not exist (a gap)."""
         width = len(stem)
         s = f"{int(stem) + offset:0{width}d}"
-        if int(stem) + offset < 0 or not self.image_path(seq, s).is_file():
+        if int(stem) + offset < 0 or not self.has_frame(seq, s):
             raise FrameError(f"support frame {seq}/{s} (offset {offset:+d}) does not exist")
         return s
 
@@ -246,7 +258,7 @@ class VideoDataset(Dataset):
         reduce = self.decode_reduction(seq, out_shape)
         nh, nw = self.native_shape(seq) if reduce > 1 else (None, None)
         for s in stems:
-            img = read_image(self.image_path(seq, s), reduce)
+            img = self.read_frame(seq, s, reduce)
             # Scale factors from the native frame, whatever size the decoder returned.
             ih, iw = img.shape[:2]
             img, sx, sy = resize_image(img, out_shape)

@@ -28,15 +28,21 @@ dataset:
       convention: ${recipe}
       name: mannequin
     slow_tv:
-      _target_: kbr.data.base.SlowTVDataset
+      _target_: kbr.data.shards.slowtv_dataset   # files or shards: data.format
       _partial_: true
       root: ${paths.data_dir}/slow_tv
+      format: ${data.format}
+      shards_root: ${data.shards_root}
       split: all
       shape: ${kbr.if:${method.ar_aug},[720,1280],[384,640]}
       val_shape: [384, 640]
       max_offset: {natural: 5, underwater: 5, driving: 1}
       convention: ${recipe}
       name: slow_tv
+# files: one file per frame; shards: SlowTV from the LitData shards of `kbr-prepare shards slowtv`
+# (docs/data.md#files-or-shards). KITTI and Mannequin read files either way (no shard reader for them yet).
+format: files
+shards_root: ${paths.data_dir}/slow_tv_shards
 samples_per_epoch: {kitti: 15000, mannequin: 15000, slow_tv: 30000}
 replacement: true        # official: each item an independent draw (with replacement)
 interleave: round_robin  # official: one batch of each dataset in turn

@@ -16,9 +16,11 @@ prepare:
   val_fraction: 0.1
   version: 7        # 7: camera sway (6: sharper, shaded clouds at infinity, 5: soft clouds, 4: plain sky); bump whenever the renders change
 dataset:
-  _target_: kbr.data.base.SlowTVDataset
+  _target_: kbr.data.shards.slowtv_dataset   # kbr.data.base.SlowTVDataset, or its shard twin (data.format)
   _partial_: true
   root: ${data.root}
+  format: ${data.format}
+  shards_root: ${data.shards_root}
   split: all
   shape: [96, 160]
   portrait_shape: [160, 96]
@@ -26,6 +28,11 @@ dataset:
   convention: ${recipe}
   name: synthetic
 root: ${paths.data_dir}/synthetic_v${data.prepare.version}
+# files: one file per frame under data.root; shards: the LitData shards `kbr-prepare shards slowtv
+# --root <data.root> --out <data.shards_root>` wrote (docs/data.md#files-or-shards). The test split's
+# ground-truth depth is always read from data.root.
+format: files
+shards_root: null
 ref_shape: [96, 160]    # AR-Aug target pixel count
 batch_size: 8
 num_workers: 1

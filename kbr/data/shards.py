@@ -1,0 +1,225 @@
+"""Training frames from LitData shards (``kbr-prepare shards``) instead of one file per frame.
+
+A shard folder holds litdata chunks (``chunk-<group>-<i>.bin``, one group per sequence, frames in
+sequence then frame order, each item ``{"key": "<seq>/<stem>", "data": <the file's own bytes>}``),
+litdata's ``index.json`` and our ``kbr_index.npz``: sequence names, per-sequence start offsets,
+integer stems sorted per sequence, chunk start offsets, native (h, w), intrinsics, a CRC32 per frame,
+plus copies of ``splits/`` and ``categories.txt``. Training from it needs nothing from the file tree.
+
+``SlowTVShardDataset`` is ``SlowTVDataset`` with the frame hooks (``read_frame``, ``has_frame``,
+``native_shape``) answered from the shards, so sampling, supports, flips, jitter, AR-Aug and redraws
+are the file loader's own code. litdata's ``BinaryReader`` is opened lazily in each worker process
+(keyed by ``os.getpid()``) and reads memory-mapped chunks; any chunk problem (missing, truncated,
+bad header, CRC mismatch) is a ``FrameError`` naming the chunk file, so the item is redrawn and counted.
+"""
+from __future__ import annotations
+
+import os
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from kbr.data.base import REDUCED_FLAGS, FrameError, SlowTVDataset, VideoDataset
+
+os.environ.setdefault("LITDATA_DISABLE_VERSION_CHECK", "1")
+
+INDEX_NAME = "kbr_index.npz"
+FORMAT_VERSION = 1
+DATA_FORMAT = ["str", "no_header_numpy:4"]   # what litdata must record for our items (no Arrow, no pickle)
+
+
+def load_index(folder: str | Path) -> dict[str, np.ndarray]:
+    """``kbr_index.npz`` of a shard folder, checked; FileNotFoundError naming what is missing."""
+    folder = Path(folder)
+    path = folder / INDEX_NAME
+    if not path.is_file() or not (folder / "index.json").is_file():
+        raise FileNotFoundError(f"'{folder}' is not a finished shard folder (no {INDEX_NAME} or index.json): "
+                                "write it with kbr-prepare shards slowtv --root ROOT --out DIR")
+    with np.load(path, allow_pickle=False) as z:
+        idx = {k: z[k] for k in z.files}
+    if int(idx["version"]) != FORMAT_VERSION:
+        raise ValueError(f"'{path}' has shard format {int(idx['version'])}, this code reads {FORMAT_VERSION}: "
+                         "rewrite it with kbr-prepare shards")
+    return idx
+
+
+class ShardFrames:
+    """(seq, stem) -> encoded bytes from a shard folder. Picklable; the litdata reader is opened on first
+    use in each process, never in ``__init__`` (a reader's mmap and threads do not survive a fork)."""
+
+    def __init__(self, folder: str | Path, index: dict[str, np.ndarray] | None = None):
+        self.folder = Path(folder)
+        idx = load_index(self.folder) if index is None else index
+        self.seqs = [str(s) for s in idx["seqs"]]
+        self.seq_id = {s: q for q, s in enumerate(self.seqs)}
+        self.seq_start, self.stems = idx["seq_start"], idx["stems"]
+        self.widths, self.exts, self.shapes = idx["widths"], idx["exts"], idx["shapes"]
+        self.chunk_start, self.chunk_bytes = idx["chunk_start"], idx["chunk_bytes"]
+        self.chunk_files = [str(f) for f in idx["chunk_files"]]
+        self.crc, self.K = idx["crc"], idx["K"]
+        self.categories = str(idx["categories"])
+        self._reader, self._pid = None, None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_reader"], state["_pid"] = None, None
+        return state
+
+    def __len__(self) -> int:
+        return len(self.stems)
+
+    def lookup(self, seq: str, stem: str) -> int:
+        """Global frame index, or -1 when the shards do not hold that frame."""
+        q = self.seq_id.get(seq)
+        if q is None or not stem.isdigit() or len(stem) != int(self.widths[q]):
+            return -1
+        a, b = int(self.seq_start[q]), int(self.seq_start[q + 1])
+        j = a + int(np.searchsorted(self.stems[a:b], int(stem)))
+        return j if j < b and int(self.stems[j]) == int(stem) else -1
+
+    def chunk_of(self, g: int) -> int:
+        return int(np.searchsorted(self.chunk_start, g, side="right")) - 1
+
+    def _open(self):
+        from litdata.streaming.item_loader import PyTreeLoader
+        from litdata.streaming.reader import BinaryReader
+
+        reader = BinaryReader(str(self.folder), item_loader=PyTreeLoader(batch_decode=0))
+        cfg = reader._try_load_config()
+        if cfg is None or len(cfg.intervals) != len(self.chunk_files):
+            raise FrameError(f"shard folder '{self.folder}': index.json does not match {INDEX_NAME}")
+        reader.enable_mmap_for_chunks(set(range(len(self.chunk_files))))
+        self._reader, self._pid = reader, os.getpid()
+
+    def read(self, seq: str, stem: str) -> np.ndarray:
+        """The frame's encoded bytes (uint8), CRC-checked; FrameError naming the chunk on any problem."""
+        from litdata.streaming.sampler import ChunkedIndex
+
+        g = self.lookup(seq, stem)
+        if g < 0:
+            raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.folder}'")
+        c = self.chunk_of(g)
+        path = self.folder / self.chunk_files[c]
+        # Checked here, not left to litdata: it polls a missing or short chunk for 2 s, then raises.
+        try:
+            size = os.stat(path).st_size
+        except OSError:
+            raise FrameError(f"missing chunk '{path}' (frame {seq}/{stem})") from None
+        if size < int(self.chunk_bytes[c]):
+            raise FrameError(f"truncated chunk '{path}': {size} of {int(self.chunk_bytes[c])} bytes (frame {seq}/{stem})")
+        if self._pid != os.getpid():
+            self._open()
+        try:
+            item = self._reader.read(ChunkedIndex(index=g, chunk_index=c))
+            key, data = item["key"], np.frombuffer(item["data"], np.uint8)
+        except Exception as e:   # ChunkWaitTimeoutError (a FileNotFoundError), header RuntimeError, struct.error
+            raise FrameError(f"unreadable chunk '{path}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None
+        if key != f"{seq}/{stem}":
+            raise FrameError(f"chunk '{path}' holds '{key}' where {seq}/{stem} belongs")
+        if zlib.crc32(data) != int(self.crc[g]):
+            raise FrameError(f"CRC mismatch for frame {seq}/{stem} in chunk '{path}'")
+        return data
+
+
+def decode_frame(buf: np.ndarray, reduce: int = 1, name: str = "frame") -> np.ndarray:
+    """Encoded bytes -> RGB uint8 (H, W, 3) with read_image's flags (DCT-domain reduction included)."""
+    img = cv2.imdecode(buf, REDUCED_FLAGS[reduce])
+    if img is None:
+        raise FrameError(f"undecodable image {name}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_split_lines(split_file: Path, has_frame, expected: str = "<seq> <stem>") -> list[tuple[str, str]]:
+    """``<seq> <stem>`` lines of a split file, every frame checked against the shards (as the file
+    loader checks them against the disk)."""
+    items, missing = [], []
+    for n, line in enumerate(split_file.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) < 2:
+            raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'")
+        seq, stem = parts[0], parts[1]
+        if not has_frame(seq, stem):
+            missing.append(f"{seq}/{stem}")
+        items.append((seq, stem))
+    if missing:
+        raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent from the shards, "
+                                f"e.g. {missing[:3]}")
+    if not items:
+        raise ValueError(f"split file '{split_file}' is empty: expected lines '{expected}'")
+    return items
+
+
+class SlowTVShardDataset(SlowTVDataset):
+    """A SlowTV-layout dataset (the embedded synthetic one included) read from ``kbr-prepare shards``.
+
+    Takes SlowTVDataset's arguments; ``shards`` is the shard folder. ``root`` and ``ext`` are
+    accepted and ignored (the shards hold the frames, their suffix and the intrinsics)."""
+
+    def __init__(self, shards: str | Path, split: str = "all", mode: str = "train", root=None, ext=None, **kwargs):
+        VideoDataset.__init__(self, name=kwargs.pop("name", f"slowtv-shards[{split}/{mode}]"), mode=mode, **kwargs)
+        self.shards = Path(shards)
+        if not self.shards.is_dir():
+            raise FileNotFoundError(f"shard folder '{self.shards}' does not exist: write it with "
+                                    "kbr-prepare shards slowtv --root ROOT --out DIR")
+        self.frames = ShardFrames(self.shards)
+        self.root = self.shards
+        split_file = self.shards / "splits" / split / f"{mode}_files.txt"
+        if not split_file.is_file():
+            avail = sorted(p.name for p in (self.shards / "splits").glob("*")) if (self.shards / "splits").is_dir() else []
+            raise FileNotFoundError(f"missing split file '{split_file}' (available splits: {avail or 'none'})")
+        self.split_file = split_file
+        self.items = read_split_lines(split_file, self.has_frame)
+        f = self.frames
+        used = {s for s, _ in self.items}
+        self._K = {s: f.K[f.seq_id[s]].astype(np.float64) for s in used}
+        self._native = {s: tuple(int(v) for v in f.shapes[f.seq_id[s]]) for s in used}
+        self._cats = f.categories.split("\n") if f.categories else []
+
+    def image_path(self, seq: str, stem: str) -> Path:   # for messages only: no file is read
+        q = self.frames.seq_id.get(seq)
+        return self.shards / seq / f"{stem}{self.frames.exts[q] if q is not None else ''}"
+
+    def frame_suffix(self, seq: str) -> str:
+        return str(self.frames.exts[self.frames.seq_id[seq]]).lower()
+
+    def has_frame(self, seq: str, stem: str) -> bool:
+        return self.frames.lookup(seq, stem) >= 0
+
+    def native_shape(self, seq: str) -> tuple[int, int]:
+        if seq not in self._native:
+            self._native[seq] = tuple(int(v) for v in self.frames.shapes[self.frames.seq_id[seq]])
+        return self._native[seq]
+
+    def read_frame(self, seq: str, stem: str, reduce: int = 1) -> np.ndarray:
+        return decode_frame(self.frames.read(seq, stem), reduce, f"{seq}/{stem} in '{self.shards}'")
+
+    def load_eval(self, i: int) -> dict:
+        raise NotImplementedError("ground-truth depth is not in the shards: evaluate from the file tree "
+                                  "(slowtv_dataset builds the file loader for mode=test)")
+
+
+def require_litdata() -> None:
+    """Shards need LitData, an optional dependency: say how to get it, before any worker starts."""
+    import importlib.util
+
+    if importlib.util.find_spec("litdata") is None:
+        raise ModuleNotFoundError("data.format=shards needs LitData: pip install 'kbr[shards]' "
+                                  "(or pip install litdata==0.2.76)")
+
+
+def slowtv_dataset(root: str | Path, format: str = "files", shards_root: str | Path | None = None,
+                   mode: str = "train", **kwargs) -> SlowTVDataset:
+    """``data.format``: ``files`` reads ``root``; ``shards`` reads ``shards_root`` (kbr-prepare shards).
+    The test split (ground-truth depth, which the shards do not hold) is always read from ``root``."""
+    if format == "files" or (format == "shards" and mode == "test"):
+        return SlowTVDataset(root, mode=mode, **kwargs)
+    if format != "shards":
+        raise ValueError(f"data.format must be 'files' or 'shards', got '{format}'")
+    if not shards_root:
+        raise ValueError("data.format=shards needs data.shards_root: the folder kbr-prepare shards wrote")
+    require_litdata()
+    return SlowTVShardDataset(shards_root, mode=mode, **kwargs)
