@@ -296,3 +296,19 @@ def test_learning_pose_correlation_is_within_sequences():
     assert learning.pose_errors(biased, true)["yaw_corr"] > 0.9
     assert learning.pose_errors(biased, true, groups)["yaw_corr"] == 0.0
     assert learning.pose_errors(true, true, groups)["yaw_corr"] == pytest.approx(1.0)
+
+
+def test_shards_quick(tmp_path, fixture_cache):
+    import shards as bench_shards
+
+    res = run_main(bench_shards, ["--quick", "--cache-dir", str(fixture_cache)], tmp_path)
+    c = res["copy"]
+    assert c["frames"] == 32 and c["shard_mb"] == pytest.approx(c["tree_mb"], rel=0.01) and positive(c["seconds"])
+    for kind in ("files", "shards"):
+        (run,) = res["rate"][kind]
+        assert run["workers"] == 1 and positive(run["samples_per_s_per_worker"])
+    b = res["bytes"]
+    assert b["rchar_files"] > 0.5 * b["encoded_per_sample"] > 5 * b["rchar_shards"]   # files read(), shards mmap
+    s = res["startup"]
+    assert s["frames"] == 5000 and s["files"]["items"] == s["shards"]["items"] == 5 * 998
+    assert positive(s["shards"]["build_s"]) and positive(s["files"]["build_s"])

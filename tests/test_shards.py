@@ -92,7 +92,7 @@ def batches(ds, ar: bool, epochs=2):
 @pytest.mark.parametrize("ar", [False, True])
 def test_shards_give_the_file_loaders_batches(tiny_synthetic, shards, ar):
     files, shard = dataset("files", tiny_synthetic, None, ar), dataset("shards", None, shards, ar)
-    assert shard.items == files.items and shard._K.keys() == files._K.keys()
+    assert list(shard.items) == files.items and shard._K.keys() == files._K.keys()
     pickle.loads(pickle.dumps(shard))   # what a DataLoader worker receives
     n = 0
     for a, b in zip(batches(files, ar), batches(shard, ar), strict=True):
@@ -155,3 +155,36 @@ def test_bad_input_is_one_line(tiny_synthetic, tmp_path, capsys):
         assert prepare_main(["shards", "slowtv", *args]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and msg in err, err
+
+
+@pytest.mark.xdist_group("test_resume_exact")
+def test_sigkill_mid_epoch_then_resume_from_shards_is_bit_identical(tiny_synthetic, tmp_path):
+    """SIGKILL after step 5 of a run reading shards, then the same command: the final weights equal an
+    uninterrupted run's reading the files (the shards give the files' batches, bit for bit)."""
+    from test_resume_exact import _command, _interrupt, _train, _weights
+
+    shards = tmp_path / "shards"
+    assert prepare_main(["shards", "slowtv", "--root", str(tiny_synthetic), "--out", str(shards)]) == 0
+    _train(_command(tiny_synthetic, tmp_path / "files"))
+    cmd = _command(tiny_synthetic, tmp_path / "from_shards", ["data.format=shards", f"data.shards_root={shards}"])
+    _interrupt(cmd, "k5")
+    assert _weights(tmp_path / "from_shards")[0] == 4
+    p = _train(cmd)
+    assert "Resuming from" in p.stderr + p.stdout
+    (step, got), (ref_step, ref) = _weights(tmp_path / "from_shards"), _weights(tmp_path / "files")
+    assert step == ref_step == 12
+    assert all(torch.equal(got[k], ref[k]) for k in ref)
+
+
+def test_frame_items_are_the_split_lines():
+    from kbr.data.shards import FrameItems
+
+    items = FrameItems()
+    lines = [("00003", "0000000007"), ("00003", "0000000008"), ("a_seq", "12"), ("00003", "0000000009")]
+    for seq, stem in lines:
+        items.append(seq, stem)
+    assert list(items) == lines and len(items) == 4 and items[2] == ("a_seq", "12")
+    assert items[1:3] == lines[1:3] and items.names == ["00003", "a_seq"]
+    assert len(pickle.dumps(items)) < 400
+    with pytest.raises(ValueError, match="not a frame number"):
+        items.append("00003", "frame7")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import zlib
+from array import array
 from pathlib import Path
 
 import cv2
@@ -131,10 +132,41 @@ def decode_frame(buf: np.ndarray, reduce: int = 1, name: str = "frame") -> np.nd
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def read_split_lines(split_file: Path, has_frame, expected: str = "<seq> <stem>") -> list[tuple[str, str]]:
+class FrameItems:
+    """The (seq, stem) items of a split as three small arrays instead of a list of string tuples: at
+    1 M frames ~12 MB instead of ~180 MB in every worker. Indexing gives the same (seq, stem) strings."""
+
+    def __init__(self):
+        self.names: list[str] = []
+        self._seq_id: dict[str, int] = {}
+        self.seq, self.stem, self.width = array("i"), array("q"), array("b")
+
+    def append(self, seq: str, stem: str) -> None:
+        if not stem.isdigit():
+            raise ValueError(f"stem '{stem}' of sequence '{seq}' is not a frame number")
+        q = self._seq_id.setdefault(seq, len(self.names))
+        if q == len(self.names):
+            self.names.append(seq)
+        self.seq.append(q)
+        self.stem.append(int(stem))
+        self.width.append(len(stem))
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):   # a prefix for evaluation (ds.items[:n]): a plain list is small enough
+            return [self[j] for j in range(*i.indices(len(self)))]
+        return self.names[self.seq[i]], f"{self.stem[i]:0{self.width[i]}d}"
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
+def read_split_lines(split_file: Path, has_frame, expected: str = "<seq> <stem>") -> FrameItems:
     """``<seq> <stem>`` lines of a split file, every frame checked against the shards (as the file
     loader checks them against the disk)."""
-    items, missing = [], []
+    items, missing = FrameItems(), []
     for n, line in enumerate(split_file.read_text().splitlines(), 1):
         if not line.strip():
             continue
@@ -144,7 +176,10 @@ def read_split_lines(split_file: Path, has_frame, expected: str = "<seq> <stem>"
         seq, stem = parts[0], parts[1]
         if not has_frame(seq, stem):
             missing.append(f"{seq}/{stem}")
-        items.append((seq, stem))
+        try:
+            items.append(seq, stem)
+        except ValueError as e:
+            raise ValueError(f"{split_file}:{n}: {e}") from None
     if missing:
         raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent from the shards, "
                                 f"e.g. {missing[:3]}")
@@ -174,7 +209,7 @@ class SlowTVShardDataset(SlowTVDataset):
         self.split_file = split_file
         self.items = read_split_lines(split_file, self.has_frame)
         f = self.frames
-        used = {s for s, _ in self.items}
+        used = self.items.names
         self._K = {s: f.K[f.seq_id[s]].astype(np.float64) for s in used}
         self._native = {s: tuple(int(v) for v in f.shapes[f.seq_id[s]]) for s in used}
         self._cats = f.categories.split("\n") if f.categories else []
