@@ -16,7 +16,7 @@ import itertools
 import logging
 import random
 import time
-from typing import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 
 import lightning as L
 import numpy as np

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import tiny_overrides
 from hydra.utils import instantiate
 
-from conftest import tiny_overrides
 from kbr.config import compose_config
 from kbr.train import run
 
