@@ -178,10 +178,11 @@ class KBRModule(L.LightningModule):
                       batch_size=bs)
         self.log("train/redraws", batch["redraws"].float().sum(), reduce_fx="sum", batch_size=bs)
         h, w = batch["imgs"].shape[-2:]
-        Kd = batch["K"]   # the dataset's K, normalised: the fixed K of a run that does not learn it (kbr-report draws it)
-        self.log_dict({"K_data/fx": Kd[:, 0, 0].mean() / w, "K_data/fy": Kd[:, 1, 1].mean() / h,
-                       "K_data/cx": Kd[:, 0, 2].mean() / w, "K_data/cy": Kd[:, 1, 2].mean() / h}, batch_size=bs)
-        if self.learn_K:
+        if not self.learn_K:   # the fixed K it trains with, normalised (kbr-report draws it beside the learned ones)
+            Kd = batch["K"]
+            self.log_dict({"K_data/fx": Kd[:, 0, 0].mean() / w, "K_data/fy": Kd[:, 1, 1].mean() / h,
+                           "K_data/cx": Kd[:, 0, 2].mean() / w, "K_data/cy": Kd[:, 1, 2].mean() / h}, batch_size=bs)
+        else:
             K = out["K"]
             self.log_dict({"K/fx": K[:, 0, 0].mean() / w, "K/fy": K[:, 1, 1].mean() / h,
                            "K/cx": K[:, 0, 2].mean() / w, "K/cy": K[:, 1, 2].mean() / h}, batch_size=bs)

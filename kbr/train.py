@@ -204,9 +204,11 @@ def write_test_panel(depth_net, items, path: Path, n_pixels: int, device, n: int
     try:
         was_training = depth_net.training
         depth_net.eval()
-        rows = [(it["image"], predict_disparity(depth_net, it["image"], n_pixels, device), it.get("depth"))
-                for it in itertools.islice(items, n)]
-        depth_net.train(was_training)
+        try:
+            rows = [(it["image"], predict_disparity(depth_net, it["image"], n_pixels, device), it.get("depth"))
+                    for it in itertools.islice(items, n)]
+        finally:
+            depth_net.train(was_training)
         if not rows:
             return None
         save_png(prediction_panel(rows), path)

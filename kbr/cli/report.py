@@ -62,9 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {out / 'index.html'} ({len(rep.figures)} figures in {out / 'figures'}, numbers in {out / 'data'}, "
           f"W&B report spec {spec_path.name})")
     for v, i in rep.improvements.items():
-        verdict = ("told apart" if i.decided else "cannot be told apart") if i.low == i.low else "no interval"
         print(f"  {v}: P(better than {rep.table.baseline}) = {i.point:.3f}, 95 % interval over seeds "
-              f"[{i.low:.3f}, {i.high:.3f}], over seeds and tasks [{i.low_tasks:.3f}, {i.high_tasks:.3f}] ({verdict})")
+              f"[{i.low:.3f}, {i.high:.3f}], over seeds and tasks [{i.low_tasks:.3f}, {i.high_tasks:.3f}] ({i.verdict})")
     if rep.rank_test is not None:
         rt = rep.rank_test
         print(f"  rank test over {rt.n_tasks} tasks: p = {rt.p_value:.3g}, critical difference {rt.cd:.2f}")

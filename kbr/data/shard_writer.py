@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from kbr.data.base import read_intrinsics
+from kbr.io import atomic_write_bytes, save_npz
 from kbr.data.shards import DATA_FORMAT, FORMAT_VERSION, INDEX_NAME, ShardFrames
 
 os.environ.setdefault("LITDATA_DISABLE_VERSION_CHECK", "1")
@@ -46,19 +47,6 @@ def slowtv_sequences(root: Path) -> list[tuple[str, list[Path]]]:
         if len({f.suffix for f in frames}) != 1 or len({len(f.stem) for f in frames}) != 1:
             raise ValueError(f"sequence '{root / seq}' mixes frame suffixes or stem widths: one of each per sequence")
     return seqs
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _savez_atomic(path: Path, **arrays) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, path)
 
 
 def _group_done(groups: Path, g: int) -> bool:
@@ -91,7 +79,7 @@ def write_group(out: Path, g: int, seq: str, frames: list[Path], chunk_bytes: in
         nbytes += len(data)
         w.add_item(i, {"key": f"{seq}/{f.stem}", "data": np.frombuffer(data, np.uint8)})
     w.done()
-    _savez_atomic(groups / f"{g}.kbr.npz", crc=crc, shape=np.array(shape, np.int64))
+    save_npz(groups / f"{g}.kbr.npz", crc=crc, shape=np.array(shape, np.int64))
     os.replace(out / f"{g}.index.json", groups / f"{g}.index.json")   # last: the group is finished
     return nbytes
 
@@ -112,7 +100,7 @@ def merge_index(out: Path, n_groups: int) -> dict:
             config["types"] = fuse_schema_json(config.get("types"), data["config"].get("types"))
         chunks.extend(data["chunks"])
     index = {"chunks": chunks, "config": config, "updated_at": str(time.time())}
-    _atomic_bytes(out / "index.json", json.dumps(index, sort_keys=True).encode())
+    atomic_write_bytes(out / "index.json", json.dumps(index, sort_keys=True).encode())
     return index
 
 
@@ -184,10 +172,10 @@ def write_shards(root: str | Path, out: str | Path, chunk_bytes: int = DEFAULT_C
     shutil.rmtree(out / "splits", ignore_errors=True)
     os.replace(tmp, out / "splits")
     if cats.is_file():
-        _atomic_bytes(out / "categories.txt", cats.read_bytes())
+        atomic_write_bytes(out / "categories.txt", cats.read_bytes())
     n_frames = sum(len(f) for _, f in seqs)
     verify(out, index, kbr, n_frames)
-    _savez_atomic(out / INDEX_NAME, **kbr)   # last: the folder is complete and verified
+    save_npz(out / INDEX_NAME, **kbr)   # last: the folder is complete and verified
     seconds = time.perf_counter() - t0
     shard_bytes = int(kbr["chunk_bytes"].sum())
     return {"frames": n_frames, "sequences": len(seqs), "written": written, "resumed": resumed,

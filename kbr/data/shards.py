@@ -61,11 +61,11 @@ class ShardFrames:
         self.chunk_files = [str(f) for f in idx["chunk_files"]]
         self.crc, self.K = idx["crc"], idx["K"]
         self.categories = str(idx["categories"])
-        self._reader, self._pid = None, None
+        self._reader, self._pid, self._chunked_index = None, None, None
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        state["_reader"], state["_pid"] = None, None
+        state["_reader"], state["_pid"], state["_chunked_index"] = None, None, None
         return state
 
     def __len__(self) -> int:
@@ -86,18 +86,17 @@ class ShardFrames:
     def _open(self):
         from litdata.streaming.item_loader import PyTreeLoader
         from litdata.streaming.reader import BinaryReader
+        from litdata.streaming.sampler import ChunkedIndex
 
         reader = BinaryReader(str(self.folder), item_loader=PyTreeLoader(batch_decode=0))
         cfg = reader._try_load_config()
         if cfg is None or len(cfg.intervals) != len(self.chunk_files):
             raise FrameError(f"shard folder '{self.folder}': index.json does not match {INDEX_NAME}")
         reader.enable_mmap_for_chunks(set(range(len(self.chunk_files))))
-        self._reader, self._pid = reader, os.getpid()
+        self._reader, self._pid, self._chunked_index = reader, os.getpid(), ChunkedIndex
 
     def read(self, seq: str, stem: str) -> np.ndarray:
         """The frame's encoded bytes (uint8), CRC-checked; FrameError naming the chunk on any problem."""
-        from litdata.streaming.sampler import ChunkedIndex
-
         g = self.lookup(seq, stem)
         if g < 0:
             raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.folder}'")
@@ -113,7 +112,7 @@ class ShardFrames:
         if self._pid != os.getpid():
             self._open()
         try:
-            item = self._reader.read(ChunkedIndex(index=g, chunk_index=c))
+            item = self._reader.read(self._chunked_index(index=g, chunk_index=c))
             key, data = item["key"], np.frombuffer(item["data"], np.uint8)
         except Exception as e:   # ChunkWaitTimeoutError (a FileNotFoundError), header RuntimeError, struct.error
             raise FrameError(f"unreadable chunk '{path}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None

@@ -243,12 +243,12 @@ def training_figures(rep: Report, runs, rows: list[str], data: Path, figs: Path)
         return
     out_rows = [["figure", "key", "variant", "run", "step", "value"]]
 
-    def panel(title: str, key: str) -> tuple[str, dict]:
+    def panel(figure: str, key: str) -> tuple[str, dict]:
         per_row = {row: [m[key] for m in ms if key in m] for row, ms in logs.items()}
         for row, series in per_row.items():
             for j, (steps, vals) in enumerate(series):
-                out_rows.extend(["", key, row, j, int(s), _f(v)] for s, v in zip(steps, vals))
-        return title, {k: v for k, v in per_row.items() if v}
+                out_rows.extend([figure, key, row, j, int(s), _f(v)] for s, v in zip(steps, vals))
+        return key, {k: v for k, v in per_row.items() if v}
 
     keys = sorted({k for ms in logs.values() for m in ms for k in m})
     groups = {
@@ -265,7 +265,7 @@ def training_figures(rep: Report, runs, rows: list[str], data: Path, figs: Path)
         rep.curves_found[name] = len(ks)
         if not ks:
             continue
-        panels = [panel(k, k) for k in ks]
+        panels = [panel(name, k) for k in ks]
         ref = None
         if name == "intrinsics":
             data_keys = {k: k.replace("K/", "K_data/") for k in ks}
@@ -273,7 +273,5 @@ def training_figures(rep: Report, runs, rows: list[str], data: Path, figs: Path)
                        for row, ms in logs.items() if any(dk in m for m in ms) and not any(k in m for m in ms)}
                    for k, dk in data_keys.items()}
         fig = figures.curves(panels, rows, ref)
-        for row in out_rows[1:]:
-            row[0] = row[0] or name
         rep.figures[name] = figures.save(fig, figs / name)
     atomic_write_text(data / "curves.csv", _csv(out_rows))

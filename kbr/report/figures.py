@@ -1,7 +1,7 @@
 """The report's figures, drawn with matplotlib into SVG (inlined in the page: static, readable without
 JavaScript, a few tens of kB each) and PNG (for W&B and slides).
 
-matplotlib, not plotly: a plotly page carries its ~3.5 MB JavaScript library inline to work offline and
+matplotlib, not plotly: a plotly page carries its 4.8 MB JavaScript library (plotly 7.2's plotly.min.js) inline to work offline and
 shows nothing without JavaScript; matplotlib's SVG is plain markup. The cost is no hover values;
 the numbers behind every figure are in the CSV files beside it.
 """
@@ -23,6 +23,18 @@ def _figure(w: float, h: float):
     from matplotlib.figure import Figure
 
     return Figure(figsize=(w, h), layout="constrained")
+
+
+def _panel_grid(n: int, ncols: int, panel_w: float, panel_h: float):
+    """A figure of ``n`` panels, ``ncols`` to a row; returns it and the ``n`` axes in order (the
+    grid's spare axes are hidden)."""
+    ncols = max(1, min(ncols, n))
+    nrows = math.ceil(n / ncols)
+    fig = _figure(panel_w * ncols, panel_h * nrows)
+    axes = list(fig.subplots(nrows, ncols, squeeze=False).ravel())
+    for ax in axes[n:]:
+        ax.set_axis_off()
+    return fig, axes[:n]
 
 
 def save(fig, path_stem: Path) -> str:
@@ -49,17 +61,9 @@ def seed_spread(rows: list[str], columns: list[str], lower: list[bool], seeds: l
     the baseline's interval as a band across the panel. ``seeds[r][c]``, ``ci[r][c]``."""
     import matplotlib
 
-    C = len(columns)
-    ncols = min(ncols, C)
-    nrows = math.ceil(C / ncols)
     with matplotlib.rc_context(_RC):
-        fig = _figure(3.0 * ncols, 0.45 * max(len(rows), 3) * nrows + 0.6 * nrows)
-        axes = fig.subplots(nrows, ncols, squeeze=False)
-        for c in range(nrows * ncols):
-            ax = axes[c // ncols][c % ncols]
-            if c >= C:
-                ax.set_axis_off()
-                continue
+        fig, axes = _panel_grid(len(columns), ncols, 3.0, 0.45 * max(len(rows), 3) + 0.6)
+        for c, ax in enumerate(axes):
             if baseline is not None:
                 lo, hi = ci[baseline][c]
                 xs = seeds[baseline][c]
@@ -159,17 +163,9 @@ def curves(panels: list[tuple[str, dict[str, list[tuple[np.ndarray, np.ndarray]]
     row -> [(steps, values) per seed]); ``reference_lines``: title -> row -> value, drawn dashed."""
     import matplotlib
 
-    P = len(panels)
-    ncols = max(1, min(ncols, P))
-    nrows = math.ceil(P / ncols)
     with matplotlib.rc_context(_RC):
-        fig = _figure(3.2 * ncols, 2.3 * nrows)
-        axes = fig.subplots(nrows, ncols, squeeze=False)
-        for p in range(nrows * ncols):
-            ax = axes[p // ncols][p % ncols]
-            if p >= P:
-                ax.set_axis_off()
-                continue
+        fig, axes = _panel_grid(len(panels), ncols, 3.2, 2.3)
+        for p, ax in enumerate(axes):
             title, per_row = panels[p]
             for r, row in enumerate(rows):
                 runs = [(s, v) for s, v in per_row.get(row, []) if len(s)]

@@ -146,13 +146,11 @@ def significance_section(rep) -> str:
     if rep.improvements:
         rows = []
         for v, i in rep.improvements.items():
-            verdict = ("better" if i.low > 0.5 else "worse") if i.decided else (
-                "cannot be told apart" if math.isfinite(i.low) else "no interval (one seed)")
             rows.append(f"<tr data-variant='{esc(v)}'><td>{esc(v)}</td><td>{_num(i.point, '.3f')}</td>"
                         f"<td>[{_num(i.low, '.3f')}, {_num(i.high, '.3f')}]</td>"
                         f"<td>[{_num(i.low_tasks, '.3f')}, {_num(i.high_tasks, '.3f')}]</td>"
                         f"<td>{i.n_tasks}</td><td>{i.seeds[0]} / {i.seeds[1]}</td>"
-                        f"<td style='text-align:left'>{verdict}</td></tr>")
+                        f"<td style='text-align:left'>{i.verdict}</td></tr>")
         parts.append("<table data-table='improvement'><tr><th>variant</th><th>P(better than "
                      f"{esc(t.baseline)})</th><th>95 % interval, seeds</th><th>95 % interval, seeds and tasks</th><th>tasks</th><th>seeds (variant / base)</th>"
                      "<th>verdict</th></tr>" + "".join(rows) + "</table>")

@@ -72,6 +72,12 @@ class Improvement:
                if math.isfinite(lo) and math.isfinite(hi)]
         return bool(ivs) and (all(lo > 0.5 for lo, _ in ivs) or all(hi < 0.5 for _, hi in ivs))
 
+    @property
+    def verdict(self) -> str:
+        if self.decided:
+            return "better" if self.low > 0.5 else "worse"
+        return "cannot be told apart" if math.isfinite(self.low) else "no interval (one seed)"
+
 
 def probability_of_improvement(xs: list, ys: list, confidence: float = CONFIDENCE, n_boot: int = N_BOOTSTRAP,
                                seed: int | None = 0) -> Improvement:

@@ -42,7 +42,7 @@ def report_spec(rep, project: str | None = None, entity: str | None = None) -> d
     if rep.rank_test is not None:
         rt = rep.rank_test
         lines.append(f"Rank test over {rt.n_tasks} tasks: p = {rt.p_value:.3g}, critical difference {rt.cd:.2f}.")
-    curves = ["train/loss", "val/loss"] + [k for k in ("K/fx", "K/fy", "K/cx", "K/cy")]
+    curves = ["train/loss", "val/loss", "K/fx", "K/fy", "K/cx", "K/cy"]
     blocks = [
         {"type": "H1", "text": f"Sweep {group}"},
         {"type": "P", "text": "Made by kbr-report from the sweep folder; the same panels as its HTML page."},
