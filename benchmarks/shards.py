@@ -3,12 +3,15 @@
 sizes, the bytes a sample reads, the cost of the shard copy, and the start-up of a loader over a
 large index.
 
-    python benchmarks/shards.py [--workers 1 2] [--batches 12] [--startup-frames 1000000] [--json] [--out F]
+    python benchmarks/shards.py [--workers 1 2] [--batches 12] [--rounds 3] [--startup-frames 1000000] [--json] [--out F]
     python benchmarks/shards.py --quick          # a smoke run: its numbers mean nothing
 
 - ``rate``: the ``slowtv_jpg`` case of benchmarks/data_loading.py (720x1280 JPEG q95, AR-Aug, flips,
   jitter, randomised supports, the datamodule's sampler), once from the file tree and once from its
-  shards (``kbr-prepare shards``), in samples/s per worker;
+  shards (``kbr-prepare shards``), and once from the same shards behind a ``file://`` URL read through
+  the node cache (emptied before each round, so every chunk is copied once: the first epoch on a node),
+  in samples/s per worker; the three alternate for ``--rounds`` rounds and the median is reported (the
+  rounds share the machine's noise);
 - ``bytes``: per sample, what ``read()`` returns to the process (``rchar`` of /proc/self/io) with no
   worker, and the encoded bytes of its three frames (what the shards memory-map instead of reading);
 - ``copy``: time and size of the shard copy against the file tree;
@@ -21,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import shutil
 import subprocess
 import sys
@@ -54,10 +56,10 @@ def jpg_tree(fixture: Path, out: Path) -> Path:
     return out
 
 
-def shard_dataset(shards: Path, like):
+def shard_dataset(shards, like, shard_options: dict | None = None):
     from kbr.data.shards import SlowTVShardDataset
 
-    ds = SlowTVShardDataset(shards, split="all", mode="train", shape=like.shape, val_shape=(384, 640),
+    ds = SlowTVShardDataset(shards, shard_options=shard_options, split="all", mode="train", shape=like.shape, val_shape=(384, 640),
                             convention="official", randomize_supports=True, augment=like.augment,
                             max_offset={"natural": 5, "underwater": 5, "driving": 1}, name="slow_tv")
     ds.ar_aug = like.ar_aug
@@ -89,6 +91,20 @@ def copy_cost(root: Path, shards: Path) -> dict:
     s = write_shards(root, shards)
     return {"frames": s["frames"], "tree_mb": s["tree_bytes"] / 1e6, "shard_mb": s["bytes"] / 1e6,
             "chunks": s["chunks"], "seconds": s["seconds"], "mb_per_s": s["mb_per_s"]}
+
+
+def rates(datasets: dict, workers: list[int], batches: int, rounds: int, node_cache: Path) -> dict:
+    """Per kind, per worker count: the median over alternating rounds (and every round's rate)."""
+    runs: dict = {kind: {w: [] for w in workers} for kind in datasets}
+    for _ in range(rounds):
+        for w in workers:
+            for kind, ds in datasets.items():
+                if kind == "url":
+                    for f in node_cache.glob("chunk-*.bin"):
+                        f.unlink()
+                runs[kind][w].append(dl.loader_rate(ds, w, batches)["samples_per_s_per_worker"])
+    return {kind: [{"workers": w, "samples_per_s_per_worker": float(np.median(r)), "rounds": r}
+                   for w, r in per.items()] for kind, per in runs.items()}
 
 
 # --- start-up over a large index ----------------------------------------------------------------
@@ -153,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="shards.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workers", nargs="+", type=int, default=[1, 2], help="loader workers (default: 1 2)")
     p.add_argument("--batches", type=int, default=12, help="timed batches of 4 per rate (default: 12)")
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds of files, shards, URL (default: 3)")
     p.add_argument("--byte-samples", type=int, default=12, help="samples for the bytes per sample (default: 12)")
     p.add_argument("--startup-frames", type=int, default=1_000_000,
                    help="frames of the start-up index; 0: skip (default: 1000000)")
@@ -165,15 +182,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help="also write the JSON to this file (default: none)")
     a = p.parse_args(argv)
     if a.quick:
-        a.workers, a.batches, a.byte_samples, a.startup_frames = [1], 1, 2, min(a.startup_frames, 5000)
+        a.workers, a.batches, a.rounds, a.byte_samples = [1], 1, 1, 2
+        a.startup_frames = min(a.startup_frames, 5000)
     os.environ.setdefault("LITDATA_DISABLE_VERSION_CHECK", "1")
     cache = a.cache_dir
     root = jpg_tree(dl.ensure_fixture(cache, "slow_tv", a.texture), cache / "slowtv_jpg_only")
     res: dict = {"copy": copy_cost(root, cache / "slowtv_jpg_shards")}
     files = dl.build_dataset("slowtv_jpg", root)
     shards = shard_dataset(cache / "slowtv_jpg_shards", files)
-    res["rate"] = {kind: [dl.loader_rate(ds, w, a.batches) for w in a.workers]
-                   for kind, ds in (("files", files), ("shards", shards))}
+    from kbr.data.shard_store import upload_folder
+
+    bucket, node_cache = cache / "slowtv_jpg_bucket", cache / "slowtv_jpg_node_cache"
+    shutil.rmtree(bucket, ignore_errors=True)
+    upload_folder(cache / "slowtv_jpg_shards", f"file://{bucket}")
+    url = shard_dataset(f"file://{bucket}", files, {"cache_dir": node_cache})
+    res["rate"] = rates({"files": files, "shards": shards, "url": url}, a.workers, a.batches, a.rounds, node_cache)
     frame_bytes = np.mean([f.stat().st_size for f in root.glob("*/*.jpg")])
     res["bytes"] = {"encoded_per_sample": 3 * frame_bytes,
                     "rchar_files": bytes_per_sample(files, a.byte_samples),
@@ -200,7 +223,8 @@ def print_tables(res: dict) -> None:
           f"{c['chunks']} chunks, {c['seconds']:.1f} s ({c['mb_per_s']:.0f} MB/s)")
     print("samples/s per worker (slowtv_jpg, 720p, AR-Aug):")
     for kind, rows in res["rate"].items():
-        print(f"  {kind:<7}" + "  ".join(f"{r['workers']} worker(s): {r['samples_per_s_per_worker']:.2f}" for r in rows))
+        print(f"  {kind:<7}" + "  ".join(f"{r['workers']} worker(s): {r['samples_per_s_per_worker']:.2f} (rounds "
+                                         + " ".join(f"{v:.2f}" for v in r["rounds"]) + ")" for r in rows))
     b = res["bytes"]
     print(f"bytes per sample: encoded frames {b['encoded_per_sample'] / 1e3:.0f} kB; read() files "
           f"{b['rchar_files'] / 1e3:.0f} kB, shards {b['rchar_shards'] / 1e3:.0f} kB (mmap)")

@@ -33,8 +33,10 @@ ARG TORCH_VERSION=2.14.1
 ARG TORCHVISION_VERSION=0.29.1
 # Optional-dependency groups of pyproject.toml, comma-separated: "slowtv" for the SlowTV builder
 # (pycolmap, yt-dlp; it decodes video with OpenCV's bundled FFmpeg and downloads single video-only
-# streams, so no ffmpeg binary is needed).
-ARG EXTRAS=""
+# streams, so no ffmpeg binary is needed); "shards" (the default: LitData, fsspec, s3fs and gcsfs) for
+# training from `kbr-prepare shards` folders and s3:// or gs:// URLs, what a cluster without a shared
+# file system needs. EXTRAS="" builds the image without them.
+ARG EXTRAS="shards"
 # Default malloc of the container, switchable at run time with -e KBR_ALLOCATOR=tcmalloc|jemalloc|glibc
 # (docker/entrypoint.sh preloads it through kbr/allocator.sh). tcmalloc measured fastest on the CPU
 # side of training steps (docker/README.md, Allocator); the image carries only the library it names.

@@ -108,7 +108,8 @@ class VideoDataModule(L.LightningDataModule):
                  seed: int = 0, eval: dict | None = None, root: str | None = None,
                  ref_shape: tuple[int, int] | None = None, samples_per_epoch: dict[str, int] | None = None,
                  replacement: bool = False, interleave: str = "shuffle", ar_aug: AspectRatioAug | None = None,
-                 persistent_workers: bool = True, format: str = "files", shards_root: str | None = None):
+                 persistent_workers: bool = True, format: str = "files", shards_root: str | None = None,
+                 shard_options: dict | None = None):
         super().__init__()
         self.dataset_fn, self.prepare_fn, self.name = dataset, prepare, name
         self.batch_size, self.num_workers = batch_size, num_workers
@@ -118,8 +119,9 @@ class VideoDataModule(L.LightningDataModule):
         self.val_mode, self.test_mode, self.seed = val_mode, test_mode, seed
         self.eval_cfg = dict(eval or {})
         self.root, self.ref_shape = root, ref_shape  # informational: read by configs and tools
-        # Informational too: the dataset constructors get data.format and data.shards_root themselves.
-        self.format, self.shards_root = format, shards_root
+        # Informational too: the dataset constructors get data.format, data.shards_root and
+        # data.shard_options themselves.
+        self.format, self.shards_root, self.shard_options = format, shards_root, shard_options
         self.samples_per_epoch = dict(samples_per_epoch or {})
         self.replacement, self.interleave, self.ar_aug = replacement, interleave, ar_aug
         self.persistent_workers = persistent_workers

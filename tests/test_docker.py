@@ -535,6 +535,15 @@ def test_pyproject_deps_lists_dependencies_extras_and_build_requirements():
         deps.requirements(str(REPO / "pyproject.toml"), "nope")
 
 
+def test_the_image_installs_the_shard_readers_by_default(df):
+    """A cluster image trains from shards behind a URL: LitData and fsspec's s3/gs backends are in the
+    default EXTRAS' requirements."""
+    deps = _load("pyproject_deps")
+    extras = arg_default(df, "EXTRAS")
+    names = {Requirement(r).name for r in deps.requirements(str(REPO / "pyproject.toml"), extras)}
+    assert "shards" in extras.split(",") and {"litdata", "fsspec", "s3fs", "gcsfs"} <= names
+
+
 def test_prefetch_lists_the_pretrained_encoders_of_a_model_config():
     prefetch = _load("prefetch_weights")
     cfg = yaml.safe_load((REPO / "conf/model/kbr.yaml").read_text())

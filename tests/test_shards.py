@@ -149,7 +149,8 @@ def test_bad_input_is_one_line(tiny_synthetic, tmp_path, capsys):
     cases = [(["--root", str(tmp_path / "nope"), "--out", str(tmp_path / "o1")], "does not exist"),
              (["--root", str(nosplits), "--out", str(tmp_path / "o2")], "no splits/"),
              (["--root", str(tiny_synthetic), "--out", str(afile)], "not a folder"),
-             (["--root", str(tiny_synthetic), "--out", "s3://bucket/x"], "not supported yet")]
+             (["--root", str(tiny_synthetic), "--out", "nosuch://bucket/x", "--staging", str(tmp_path / "st")],
+              "cannot open shard location 'nosuch://bucket/x'")]
     for args, msg in cases:
         assert prepare_main(["shards", "slowtv", *args]) == 2
         err = capsys.readouterr().err.strip()

@@ -78,3 +78,18 @@ class RecordBatches(L.Callback):
         with open(path, "a") as f:
             items = [f"{int(i)}{'r' if int(r) else ''}" for i, r in zip(batch["index"], batch["redraws"])]
             f.write(f"{trainer.current_epoch} {' '.join(items)}\n")
+
+
+class RecordItems(L.Callback):
+    """Append every training batch's item indices, per rank and epoch, to ``<folder>/rank<r>.jsonl``."""
+
+    def __init__(self, folder: str):
+        self.folder = folder
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        import json
+
+        os.makedirs(self.folder, exist_ok=True)
+        with open(os.path.join(self.folder, f"rank{trainer.global_rank}.jsonl"), "a") as fh:
+            fh.write(json.dumps({"epoch": trainer.current_epoch, "batch": batch_idx,
+                                 "requested": [int(i) for i in batch["requested"]]}) + "\n")

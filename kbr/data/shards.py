@@ -15,6 +15,7 @@ bad header, CRC mismatch) is a ``FrameError`` naming the chunk file, so the item
 from __future__ import annotations
 
 import os
+import time
 import zlib
 from array import array
 from pathlib import Path
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 
 from kbr.data.base import REDUCED_FLAGS, FrameError, SlowTVDataset, VideoDataset
+from kbr.data.shard_store import ChunkCache, is_url
 
 os.environ.setdefault("LITDATA_DISABLE_VERSION_CHECK", "1")
 
@@ -31,13 +33,18 @@ FORMAT_VERSION = 1
 DATA_FORMAT = ["str", "no_header_numpy:4"]   # what litdata must record for our items (no Arrow, no pickle)
 
 
+#: kbr_index.npz keys every layout writes (kbr.data.shard_writer)
+COMMON_KEYS = frozenset({"version", "kind", "seqs", "seq_start", "stems", "widths", "exts", "shapes", "chunk_start",
+                         "chunk_bytes", "chunk_files", "crc", "K", "categories"})
+
+
 def load_index(folder: str | Path) -> dict[str, np.ndarray]:
     """``kbr_index.npz`` of a shard folder, checked; FileNotFoundError naming what is missing."""
     folder = Path(folder)
     path = folder / INDEX_NAME
     if not path.is_file() or not (folder / "index.json").is_file():
         raise FileNotFoundError(f"'{folder}' is not a finished shard folder (no {INDEX_NAME} or index.json): "
-                                "write it with kbr-prepare shards slowtv --root ROOT --out DIR")
+                                "write it with kbr-prepare shards DATASET --root ROOT --out DIR")
     with np.load(path, allow_pickle=False) as z:
         idx = {k: z[k] for k in z.files}
     if int(idx["version"]) != FORMAT_VERSION:
@@ -47,11 +54,29 @@ def load_index(folder: str | Path) -> dict[str, np.ndarray]:
 
 
 class ShardFrames:
-    """(seq, stem) -> encoded bytes from a shard folder. Picklable; the litdata reader is opened on first
-    use in each process, never in ``__init__`` (a reader's mmap and threads do not survive a fork)."""
+    """(seq, stem) -> encoded bytes from a shard folder or URL. Picklable; the litdata reader is opened on
+    first use in each process, never in ``__init__`` (a reader's mmap and threads do not survive a fork).
 
-    def __init__(self, folder: str | Path, index: dict[str, np.ndarray] | None = None):
-        self.folder = Path(folder)
+    ``location``: a local folder, read in place, or a URL read through a node-local ``ChunkCache``
+    (``cache_dir``, ``cache_bytes``; kbr.data.shard_store). A frame that reads back wrong (missing or
+    short chunk, bad header, CRC mismatch) is retried ``retries`` times, the chunk re-opened (and, from a
+    URL, downloaded again) with a growing pause, before the FrameError that makes the loader redraw it.
+    """
+
+    #: chunks each process keeps memory-mapped (litdata unmaps all but this many; 1 by default, which
+    #: re-maps on almost every random read)
+    MAPPED_CHUNKS = 16
+
+    def __init__(self, location: str | Path, index: dict[str, np.ndarray] | None = None, cache_dir=None,
+                 cache_bytes: int = 50 * 2 ** 30, retries: int = 2, retry_wait_s: float = 0.05,
+                 storage_options: dict | None = None):
+        self.location = str(location)
+        self.cache = None
+        if is_url(location):
+            self.cache = ChunkCache(self.location, cache_dir, cache_bytes, storage_options)
+            self.folder = self.cache.sync_metadata()
+        else:
+            self.folder = Path(location)
         idx = load_index(self.folder) if index is None else index
         self.seqs = [str(s) for s in idx["seqs"]]
         self.seq_id = {s: q for q, s in enumerate(self.seqs)}
@@ -61,6 +86,11 @@ class ShardFrames:
         self.chunk_files = [str(f) for f in idx["chunk_files"]]
         self.crc, self.K = idx["crc"], idx["K"]
         self.categories = str(idx["categories"])
+        self.kind = str(idx["kind"]) if "kind" in idx else "slowtv"   # SlowTV shards predate the key
+        # The keys only some layouts have (Mannequin's per-frame K...), for kbr.data.shard_datasets.
+        self.extra = {k: v for k, v in idx.items() if k not in COMMON_KEYS}
+        self.retries, self.retry_wait_s = int(retries), float(retry_wait_s)
+        self.n_retries = 0   # reads that failed and were tried again, in this process
         self._reader, self._pid, self._chunked_index = None, None, None
 
     def __getstate__(self):
@@ -88,38 +118,65 @@ class ShardFrames:
         from litdata.streaming.reader import BinaryReader
         from litdata.streaming.sampler import ChunkedIndex
 
-        reader = BinaryReader(str(self.folder), item_loader=PyTreeLoader(batch_decode=0))
+        loader = PyTreeLoader(batch_decode=0)
+        reader = BinaryReader(str(self.folder), item_loader=loader)
         cfg = reader._try_load_config()
         if cfg is None or len(cfg.intervals) != len(self.chunk_files):
-            raise FrameError(f"shard folder '{self.folder}': index.json does not match {INDEX_NAME}")
+            raise FrameError(f"shard folder '{self.location}': index.json does not match {INDEX_NAME}")
         reader.enable_mmap_for_chunks(set(range(len(self.chunk_files))))
+        loader.set_posix_fast(True, keep=self.MAPPED_CHUNKS, willneed=False)
         self._reader, self._pid, self._chunked_index = reader, os.getpid(), ChunkedIndex
 
     def read(self, seq: str, stem: str) -> np.ndarray:
-        """The frame's encoded bytes (uint8), CRC-checked; FrameError naming the chunk on any problem."""
+        """The frame's encoded bytes (uint8), CRC-checked; FrameError naming the chunk once the retries
+        are spent."""
         g = self.lookup(seq, stem)
         if g < 0:
-            raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.folder}'")
+            raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.location}'")
         c = self.chunk_of(g)
-        path = self.folder / self.chunk_files[c]
+        for attempt in range(self.retries + 1):
+            try:
+                return self._read(seq, stem, g, c)
+            except FrameError:
+                if attempt == self.retries:
+                    raise
+                self.n_retries += 1
+                # A transient fault (a file system hiccup, a chunk being replaced, a bad download):
+                # forget the mapping (and the cached copy), wait, and read again.
+                self._reader, self._pid = None, None
+                if self.cache is not None:
+                    self.cache.discard(self.chunk_files[c])
+                time.sleep(self.retry_wait_s * 2 ** attempt)
+        raise AssertionError("unreachable")
+
+    def _read(self, seq: str, stem: str, g: int, c: int) -> np.ndarray:
+        name, size = self.chunk_files[c], int(self.chunk_bytes[c])
+        where = f"{self.location}/{name}"
+        if self.cache is not None:
+            try:
+                path = self.cache.chunk(name, size)
+            except Exception as e:   # fsspec raises its backends' own errors
+                raise FrameError(f"cannot fetch chunk '{where}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None
+        else:
+            path = self.folder / name
         # Checked here, not left to litdata: it polls a missing or short chunk for 2 s, then raises.
         try:
-            size = os.stat(path).st_size
+            got = os.stat(path).st_size
         except OSError:
-            raise FrameError(f"missing chunk '{path}' (frame {seq}/{stem})") from None
-        if size < int(self.chunk_bytes[c]):
-            raise FrameError(f"truncated chunk '{path}': {size} of {int(self.chunk_bytes[c])} bytes (frame {seq}/{stem})")
+            raise FrameError(f"missing chunk '{where}' (frame {seq}/{stem})") from None
+        if got < size:
+            raise FrameError(f"truncated chunk '{where}': {got} of {size} bytes (frame {seq}/{stem})")
         if self._pid != os.getpid():
             self._open()
         try:
             item = self._reader.read(self._chunked_index(index=g, chunk_index=c))
             key, data = item["key"], np.frombuffer(item["data"], np.uint8)
         except Exception as e:   # ChunkWaitTimeoutError (a FileNotFoundError), header RuntimeError, struct.error
-            raise FrameError(f"unreadable chunk '{path}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None
+            raise FrameError(f"unreadable chunk '{where}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None
         if key != f"{seq}/{stem}":
-            raise FrameError(f"chunk '{path}' holds '{key}' where {seq}/{stem} belongs")
+            raise FrameError(f"chunk '{where}' holds '{key}' where {seq}/{stem} belongs")
         if zlib.crc32(data) != int(self.crc[g]):
-            raise FrameError(f"CRC mismatch for frame {seq}/{stem} in chunk '{path}'")
+            raise FrameError(f"CRC mismatch for frame {seq}/{stem} in chunk '{where}'")
         return data
 
 
@@ -190,21 +247,24 @@ def read_split_lines(split_file: Path, has_frame, expected: str = "<seq> <stem>"
 class SlowTVShardDataset(SlowTVDataset):
     """A SlowTV-layout dataset (the embedded synthetic one included) read from ``kbr-prepare shards``.
 
-    Takes SlowTVDataset's arguments; ``shards`` is the shard folder. ``root`` and ``ext`` are
+    Takes SlowTVDataset's arguments; ``shards`` is the shard folder or URL, ``shard_options`` the
+    ShardFrames options (``cache_dir``, ``cache_bytes``, ``retries``...). ``root`` and ``ext`` are
     accepted and ignored (the shards hold the frames, their suffix and the intrinsics)."""
 
-    def __init__(self, shards: str | Path, split: str = "all", mode: str = "train", root=None, ext=None, **kwargs):
+    def __init__(self, shards: str | Path, split: str = "all", mode: str = "train", root=None, ext=None,
+                 shard_options: dict | None = None, **kwargs):
         VideoDataset.__init__(self, name=kwargs.pop("name", f"slowtv-shards[{split}/{mode}]"), mode=mode, **kwargs)
-        self.shards = Path(shards)
-        if not self.shards.is_dir():
-            raise FileNotFoundError(f"shard folder '{self.shards}' does not exist: write it with "
-                                    "kbr-prepare shards slowtv --root ROOT --out DIR")
-        self.frames = ShardFrames(self.shards)
+        self.frames = open_shards(shards, shard_options)
+        if self.frames.kind != "slowtv":
+            raise ValueError(f"shard folder '{shards}' holds {self.frames.kind} shards, not slowtv: write them with "
+                             "kbr-prepare shards slowtv --root ROOT --out DIR")
+        self.shards = self.frames.folder   # local: the folder itself; a URL: its cached metadata
         self.root = self.shards
         split_file = self.shards / "splits" / split / f"{mode}_files.txt"
         if not split_file.is_file():
             avail = sorted(p.name for p in (self.shards / "splits").glob("*")) if (self.shards / "splits").is_dir() else []
-            raise FileNotFoundError(f"missing split file '{split_file}' (available splits: {avail or 'none'})")
+            raise FileNotFoundError(f"missing split file 'splits/{split}/{mode}_files.txt' in the shards "
+                                    f"'{shards}' (available splits: {avail or 'none'})")
         self.split_file = split_file
         self.items = read_split_lines(split_file, self.has_frame)
         f = self.frames
@@ -215,7 +275,7 @@ class SlowTVShardDataset(SlowTVDataset):
 
     def image_path(self, seq: str, stem: str) -> Path:   # for messages only: no file is read
         q = self.frames.seq_id.get(seq)
-        return self.shards / seq / f"{stem}{self.frames.exts[q] if q is not None else ''}"
+        return Path(self.frames.location) / seq / f"{stem}{self.frames.exts[q] if q is not None else ''}"
 
     def frame_suffix(self, seq: str) -> str:
         return str(self.frames.exts[self.frames.seq_id[seq]]).lower()
@@ -229,7 +289,7 @@ class SlowTVShardDataset(SlowTVDataset):
         return self._native[seq]
 
     def read_frame(self, seq: str, stem: str, reduce: int = 1) -> np.ndarray:
-        return decode_frame(self.frames.read(seq, stem), reduce, f"{seq}/{stem} in '{self.shards}'")
+        return decode_frame(self.frames.read(seq, stem), reduce, f"{seq}/{stem} in '{self.frames.location}'")
 
     def load_eval(self, i: int) -> dict:
         raise NotImplementedError("ground-truth depth is not in the shards: evaluate from the file tree "
@@ -245,15 +305,35 @@ def require_litdata() -> None:
                                   "(or pip install litdata==0.2.76)")
 
 
+def open_shards(location: str | Path, options: dict | None = None) -> ShardFrames:
+    """ShardFrames of a folder or URL, with the config's ``shard_options``: ``cache_dir``, ``cache_gb``,
+    ``retries``, ``storage_options``. A missing local folder is one error saying how to write it."""
+    opts = dict(options or {})
+    if "cache_gb" in opts:
+        gb = opts.pop("cache_gb")
+        if gb is None or float(gb) <= 0:
+            raise ValueError(f"data.shards_cache_gb must be a positive number of GiB, got {gb}")
+        opts["cache_bytes"] = int(float(gb) * 2 ** 30)
+    unknown = set(opts) - {"cache_dir", "cache_bytes", "retries", "retry_wait_s", "storage_options"}
+    if unknown:
+        raise ValueError(f"unknown shard options {sorted(unknown)}: expected cache_dir, cache_gb, retries, "
+                         "storage_options")
+    if not is_url(location) and not Path(location).is_dir():
+        raise FileNotFoundError(f"shard folder '{location}' does not exist: write it with "
+                                "kbr-prepare shards DATASET --root ROOT --out DIR")
+    return ShardFrames(location, **opts)
+
+
 def slowtv_dataset(root: str | Path, format: str = "files", shards_root: str | Path | None = None,
-                   mode: str = "train", **kwargs) -> SlowTVDataset:
-    """``data.format``: ``files`` reads ``root``; ``shards`` reads ``shards_root`` (kbr-prepare shards).
-    The test split (ground-truth depth, which the shards do not hold) is always read from ``root``."""
+                   mode: str = "train", shard_options: dict | None = None, **kwargs) -> SlowTVDataset:
+    """``data.format``: ``files`` reads ``root``; ``shards`` reads ``shards_root`` (kbr-prepare shards), a
+    folder or a URL. The test split (ground-truth depth, which the shards do not hold) is always read
+    from ``root``."""
     if format == "files" or (format == "shards" and mode == "test"):
         return SlowTVDataset(root, mode=mode, **kwargs)
     if format != "shards":
         raise ValueError(f"data.format must be 'files' or 'shards', got '{format}'")
     if not shards_root:
-        raise ValueError("data.format=shards needs data.shards_root: the folder kbr-prepare shards wrote")
+        raise ValueError("data.format=shards needs data.shards_root: the folder or URL kbr-prepare shards wrote")
     require_litdata()
-    return SlowTVShardDataset(shards_root, mode=mode, **kwargs)
+    return SlowTVShardDataset(shards_root, mode=mode, shard_options=shard_options, **kwargs)

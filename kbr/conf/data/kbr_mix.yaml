@@ -10,18 +10,24 @@ dataset:
   datasets:
     # In the official order of the concatenated loader: one KITTI, one Mannequin, one SlowTV batch, ...
     kitti:
-      _target_: kbr.data.kitti.KittiRawDataset
+      _target_: kbr.data.shard_datasets.kitti_dataset   # files or shards: data.format
       _partial_: true
       root: ${paths.data_dir}/kitti_raw_sync
+      format: ${data.format}
+      shards_root: ${data.shards_root}/kitti
+      shard_options: ${data.shard_options}
       split: eigen_benchmark
       shape: ${kbr.if:${method.ar_aug},[376,1242],[192,640]}
       val_shape: [192, 640]
       convention: ${recipe}
       name: kitti
     mannequin:
-      _target_: kbr.data.mannequin.MannequinDataset
+      _target_: kbr.data.shard_datasets.mannequin_dataset   # files or shards: data.format
       _partial_: true
       root: ${paths.data_dir}/MannequinChallenge
+      format: ${data.format}
+      shards_root: ${data.shards_root}/mannequin
+      shard_options: ${data.shard_options}
       shape: ${kbr.if:${method.ar_aug},[720,1280],[384,640]}
       val_shape: [384, 640]
       max_offset: 5
@@ -32,17 +38,20 @@ dataset:
       _partial_: true
       root: ${paths.data_dir}/slow_tv
       format: ${data.format}
-      shards_root: ${data.shards_root}
+      shards_root: ${data.shards_root}/slowtv
+      shard_options: ${data.shard_options}
       split: all
       shape: ${kbr.if:${method.ar_aug},[720,1280],[384,640]}
       val_shape: [384, 640]
       max_offset: {natural: 5, underwater: 5, driving: 1}
       convention: ${recipe}
       name: slow_tv
-# files: one file per frame; shards: SlowTV from the LitData shards of `kbr-prepare shards slowtv`
-# (docs/data.md#files-or-shards). KITTI and Mannequin read files either way (no shard reader for them yet).
+# files: one file per frame; shards: all three from the LitData shards `kbr-prepare shards
+# {slowtv,mannequin,kitti}` wrote into <data.shards_root>/{slowtv,mannequin,kitti} (docs/data.md#files-or-shards).
+# One dataset from files, the others from shards: data.dataset.datasets.<name>.format=files.
 format: files
-shards_root: ${paths.data_dir}/slow_tv_shards
+shards_root: ${paths.data_dir}/shards   # a folder or a URL (s3://..., gs://...) holding slowtv/, mannequin/, kitti/
+shard_options: {cache_dir: null, cache_gb: 50, retries: 2}   # a URL's node-local chunk cache, retries: conf/data/synthetic.yaml
 samples_per_epoch: {kitti: 15000, mannequin: 15000, slow_tv: 30000}
 replacement: true        # official: each item an independent draw (with replacement)
 interleave: round_robin  # official: one batch of each dataset in turn

@@ -21,6 +21,7 @@ dataset:
   root: ${data.root}
   format: ${data.format}
   shards_root: ${data.shards_root}
+  shard_options: ${data.shard_options}
   split: all
   shape: [96, 160]
   portrait_shape: [160, 96]
@@ -32,7 +33,15 @@ root: ${paths.data_dir}/synthetic_v${data.prepare.version}
 # --root <data.root> --out <data.shards_root>` wrote (docs/data.md#files-or-shards). The test split's
 # ground-truth depth is always read from data.root.
 format: files
-shards_root: null
+shards_root: null      # a folder (read in place) or a URL: s3://..., gs://..., file:///lustre/...
+# A URL is read through a node-local chunk cache shared by the node's ranks and workers, at most
+# cache_gb GiB (least recently used chunks deleted); cache_dir null: $KBR_SHARD_CACHE or
+# $TMPDIR/kbr-shard-cache, then one folder per URL. A frame that reads back wrong is retried
+# `retries` times (the chunk re-opened, re-downloaded from a URL) before it is redrawn.
+shard_options:
+  cache_dir: null
+  cache_gb: 50
+  retries: 2
 ref_shape: [96, 160]    # AR-Aug target pixel count
 batch_size: 8
 num_workers: 1
