@@ -132,11 +132,16 @@ def test_eval_speed_quick(tmp_path):
 
 def test_inference_quick(tmp_path):
     res = run_main(inference, ["--quick"], tmp_path)
-    (r,) = res["results"]
-    assert r["model"] == "small" and r["shape"] == [96, 160] and r["params"] > 0
+    r, ort = res["results"]
+    assert r["model"] == "small" and r["backend"] == "eager" and r["shape"] == [96, 160] and r["params"] > 0
     assert positive(r["peak_rss_mib"]) and r["peak_rss_mib"] >= r["peak_rss_network_mib"]
     assert positive(r["network"][0]["images_per_s"]) and r["network"][0]["threads"] == 1
     assert r["kbr_predict"][0]["images"] == 2 and positive(r["kbr_predict"][0]["images_per_s"])
+    # onnxruntime in its own process, without PyTorch: its RSS is its own (VmHWM, not the parent's ru_maxrss)
+    assert ort["model"] == "small" and ort["backend"] == "onnxruntime" and ort["shape"] == [96, 160]
+    assert not ort["torch_imported"] and positive(ort["network"][0]["images_per_s"]) and ort["kbr_predict"] == []
+    assert positive(ort["peak_rss_mib"]) and ort["peak_rss_mib"] < r["peak_rss_mib"] and ort["max_abs_diff"] <= 1e-4
+    assert res["skipped_backends"] == {}
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the clean skip on machines without CUDA")
@@ -304,9 +309,9 @@ def test_shards_quick(tmp_path, fixture_cache):
     res = run_main(bench_shards, ["--quick", "--cache-dir", str(fixture_cache)], tmp_path)
     c = res["copy"]
     assert c["frames"] == 32 and c["shard_mb"] == pytest.approx(c["tree_mb"], rel=0.01) and positive(c["seconds"])
-    for kind in ("files", "shards"):
+    for kind in ("files", "shards", "url"):
         (run,) = res["rate"][kind]
-        assert run["workers"] == 1 and positive(run["samples_per_s_per_worker"])
+        assert run["workers"] == 1 and positive(run["samples_per_s_per_worker"]) and len(run["rounds"]) == 1
     b = res["bytes"]
     assert b["rchar_files"] > 0.5 * b["encoded_per_sample"] > 5 * b["rchar_shards"]   # files read(), shards mmap
     s = res["startup"]
