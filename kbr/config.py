@@ -38,6 +38,11 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("kbr.package_dir", lambda: str(Path(__file__).resolve().parent))
 
 
+class ConfigurationError(ValueError):
+    """A run that cannot start as configured, found before its first step (e.g. fixed intrinsics on a
+    dataset without any): ``kbr-train`` prints the message as one line and exits with code 2."""
+
+
 SMOKE_ENV = "KBR_SMOKE"
 SMOKE_EVAL_IMAGES = 4   # images per evaluation dataset under KBR_SMOKE=1 (kbr-eval limit=)
 

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 import torch.nn.functional as F
 
 from kbr.callbacks import is_logging_step
+from kbr.config import ConfigurationError
 from kbr.geometry import invert_pose, sigmoid_to_depth, warp_supports
 from kbr.losses import reconstruction_loss, smoothness_loss, stacked_photometric_loss
 
@@ -55,10 +56,27 @@ class KBRModule(L.LightningModule):
             self.pose_net.to(memory_format=torch.channels_last)
         self.viz_dir = Path(viz_dir) if viz_dir else None
         self._rng_to_restore: dict | None = None
+        self._dataset_K_known = True   # False: some training sequence has no K (NaN), see setup()
 
     @property
     def learn_K(self) -> bool:
         return bool(getattr(self.pose_net, "learn_K", False))
+
+    def setup(self, stage: str) -> None:
+        """Before the first step (the datamodule has built its datasets): a pose network without the
+        intrinsics heads warps with the dataset's K, which sequences built with ``kbr-slowtv build
+        --intrinsics learned`` do not have (NaN): refuse with one line rather than train on NaN."""
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        ds = getattr(dm, "train_set", None)
+        unknown = [(getattr(d, "root", d), seq) for d in getattr(ds, "datasets", [ds])
+                   for seq in (d.unknown_intrinsics() if hasattr(d, "unknown_intrinsics") else [])]
+        self._dataset_K_known = not unknown
+        if unknown and not self.learn_K:
+            root, seq = unknown[0]
+            raise ConfigurationError(
+                f"the dataset intrinsics of {len(unknown)} training sequence(s) are unknown (e.g. '{Path(root) / seq}', "
+                f"built with kbr-slowtv build --intrinsics learned) but the pose network does not learn K "
+                f"(method.learn_K=false): train with method.learn_K=true, or build the dataset with --intrinsics colmap")
 
     # --- checkpoint state ----------------------------------------------------------------------
     @staticmethod
@@ -186,9 +204,11 @@ class KBRModule(L.LightningModule):
             K = out["K"]
             self.log_dict({"K/fx": K[:, 0, 0].mean() / w, "K/fy": K[:, 1, 1].mean() / h,
                            "K/cx": K[:, 0, 2].mean() / w, "K/cy": K[:, 1, 2].mean() / h}, batch_size=bs)
-            # The dataset K is only a reference here (never used when learning K).
-            rel = (K[:, 0, 0] / batch["K"][:, 0, 0] - 1).abs().mean()
-            self.log("K/fx_rel_err", rel, prog_bar=True, batch_size=bs)
+            # The dataset K is only a reference here (never used when learning K); unknown (NaN) for
+            # sequences built with --intrinsics learned.
+            if self._dataset_K_known:
+                rel = (K[:, 0, 0] / batch["K"][:, 0, 0] - 1).abs().mean()
+                self.log("K/fx_rel_err", rel, prog_bar=True, batch_size=bs)
         if is_logging_step(self.trainer):
             # A Python float becomes a device tensor in self.log: a blocking copy, so only when logged.
             self.log("lr", self.optimizers().param_groups[0]["lr"], batch_size=bs)

@@ -5,7 +5,7 @@ import argparse
 import logging
 import sys
 
-from kbr.slowtv.builder import SPLIT_RULES, BuildConfig, build
+from kbr.slowtv.builder import INTRINSICS_SOURCES, SPLIT_RULES, BuildConfig, build
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -15,11 +15,15 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser(
         "build", help="videos -> frames, intrinsics.txt, splits (restartable)",
         description="Build a SlowTV-layout dataset: <out>/<seq>/<frame>.png frames, one shared "
-                    "intrinsics.txt per sequence estimated with COLMAP, splits/ and categories.txt. "
-                    "Every step resumes where it stopped.")
+                    "intrinsics.txt per sequence estimated with COLMAP (or, with --intrinsics learned, an "
+                    "intrinsics_unknown marker), splits/ and categories.txt. Every step resumes where it stopped.")
     b.add_argument("--videos", required=True,
-                   help="urls.txt (one URL per line, '#' comments; downloaded as 720p with yt-dlp) or a folder of "
-                        "local video files, which become sequences 00000, 00001, ... in name order")
+                   help="a folder of local video files (sequences 00000, 00001, ... in name order), one video file, "
+                        "or a list file: one URL (downloaded as 720p with yt-dlp) or video path (relative to the "
+                        "list file) per line, '#' comments")
+    b.add_argument("--intrinsics", choices=INTRINSICS_SOURCES, default="colmap",
+                   help="colmap: estimate each video's camera with COLMAP (intrinsics.txt); learned: skip COLMAP and "
+                        "mark the intrinsics unknown, for training with method.learn_K=true (default: colmap)")
     b.add_argument("--out", required=True, help="dataset root to create or resume")
     b.add_argument("--fps", type=float, default=10.0, help="frame sampling rate in frames per second (default: 10)")
     b.add_argument("--trim-s", type=float, default=300.0,
@@ -56,12 +60,17 @@ def main(argv: list[str] | None = None) -> int:
                       colmap_attempts=args.colmap_attempts, val_gap=args.val_gap,
                       split_rule=args.split_rule)
     try:
-        status = build(args.videos, args.out, cfg, args.category_file, category=args.category)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"kbr-slowtv: error: {e}", file=sys.stderr)
+        status = build(args.videos, args.out, cfg, args.category_file, category=args.category,
+                       intrinsics=args.intrinsics)
+    except (FileNotFoundError, ValueError) as e:   # VideoInputError: one line per video
+        for line in str(e).splitlines():
+            print(f"kbr-slowtv: error: {line}", file=sys.stderr)
         return 2
     failed = {k: v for k, v in status.items() if v != "ok"}
     print(f"built {len(status) - len(failed)} of {len(status)} sequences into {args.out}")
+    if args.intrinsics == "learned" and len(failed) < len(status):
+        print(f"intrinsics unknown (--intrinsics learned): train with learned K, python train.py data=videos "
+              f"data.root={args.out} (docs/own-video.md)")
     for k, v in failed.items():
         print(f"  {k}: {v}", file=sys.stderr)
     return 0 if not failed else 1

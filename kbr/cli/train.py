@@ -14,8 +14,20 @@ register_resolvers()
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
 def hydra_main(cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    from kbr.config import ConfigurationError
+    from kbr.tracking import is_multirun
+
     with ddp_children_run_this_job():
-        run(cfg)
+        try:
+            run(cfg)
+        except ConfigurationError as e:
+            # One job of a multirun fails as a job (the sweep goes on); a single run says why in one line.
+            if is_multirun(HydraConfig.get().mode):
+                raise
+            print(f"kbr-train: error: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
 
 
 def missing_launcher_plugin(argv: list[str]) -> str | None:

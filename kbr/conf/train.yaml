@@ -12,6 +12,7 @@ defaults:
   - hydra: default
   - _self_
   - preset: demo      # preset=paper: the paper's scale (model, data mix, trainer, evaluation); after _self_ so it may set top-level keys
+  - optional data_scale: ${data}_${preset}   # a data config's sizes at a preset's scale (conf/data_scale/videos_paper.yaml)
   - smoke: ${kbr.smoke:${data}}   # KBR_SMOKE=1: every budget shrunk (conf/smoke/<data>.yaml); otherwise smoke/off
   - smoke/model: ${kbr.smoke:${model}}   # ... and the networks (conf/smoke/model/<model>.yaml)
 

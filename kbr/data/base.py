@@ -17,6 +17,8 @@ import torch
 from torch.utils.data import Dataset
 
 from kbr.augment import ARParams, AspectRatioAug, PhotometricAug, sample_support_offset
+from kbr.data.intrinsics import is_unknown_K, sequence_intrinsics
+from kbr.data.intrinsics import read_intrinsics  # noqa: F401 - re-exported: its home before kbr.data.intrinsics
 from kbr.geometry import check_convention, scale_intrinsics
 
 log = logging.getLogger(__name__)
@@ -51,25 +53,6 @@ def resize_image(img: np.ndarray, shape: tuple[int, int] | None) -> tuple[np.nda
     h, w = shape
     out = np.asarray(Image.fromarray(img).resize((w, h), resample=Image.Resampling.BILINEAR))
     return out, w / img.shape[1], h / img.shape[0]
-
-
-def read_intrinsics(path: str | Path) -> np.ndarray:
-    """A 4x4 (or 3x3) intrinsics text file -> 4x4 float64, validated."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"missing intrinsics file '{path}' (expected a 4x4 matrix of floats)")
-    try:
-        K = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except ValueError as e:
-        raise ValueError(f"malformed intrinsics file '{path}': {e}. Expected a 4x4 matrix of floats") from e
-    if K.shape == (3, 3):
-        K4 = np.eye(4)
-        K4[:3, :3] = K
-        K = K4
-    if K.shape != (4, 4) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"malformed intrinsics file '{path}': got shape {K.shape} with values {K.ravel()[:6]}...; "
-                         "expected a 4x4 matrix with positive fx (row 0) and fy (row 1)")
-    return K
 
 
 def missing_files(paths: list[Path]) -> list[str]:
@@ -300,11 +283,12 @@ class VideoDataset(Dataset):
         if seed is None:   # plain indexing: drawn from torch's RNG, which Lightning seeds per worker
             seed = int(torch.randint(0, 2 ** 31 - 1, (1,)).item())
         rng = np.random.default_rng(seed)
-        errors = []
+        errors, requested = [], i
         for attempt in range(self.max_retries + 1):
             try:
                 sample = self.load(i, rng, ar)
-                sample["redraws"] = attempt
+                # "index" is the item loaded, "requested" the one the sampler drew (they differ after a redraw).
+                sample["redraws"], sample["requested"] = attempt, requested
                 return sample
             except FrameError as e:
                 errors.append(str(e))
@@ -321,7 +305,9 @@ class SlowTVDataset(VideoDataset):
     """SlowTV layout: ``<root>/<seq>/<stem>.png``, ``<root>/<seq>/intrinsics.txt``,
     ``<root>/splits/<split>/<mode>_files.txt`` with ``<seq> <stem>`` lines and
     ``<root>/categories.txt`` (one category per sequence, in order). The embedded synthetic dataset
-    uses this same class."""
+    uses this same class. A sequence built with ``--intrinsics learned`` has an
+    ``intrinsics_unknown`` marker instead of ``intrinsics.txt``: its items' K is NaN
+    (``kbr.data.intrinsics``) and ``unknown_intrinsics()`` names it."""
 
     def __init__(self, root: str | Path, split: str = "all", mode: str = "train", ext: str = ".png", **kwargs):
         super().__init__(name=kwargs.pop("name", f"slowtv[{split}/{mode}]"), mode=mode, **kwargs)
@@ -338,7 +324,7 @@ class SlowTVDataset(VideoDataset):
             raise FileNotFoundError(f"missing split file '{split_file}' (available splits: {avail or 'none'})")
         self.split_file = split_file
         self.items = self.read_split(split_file, lambda parts: (parts[0], parts[1]), "<seq> <stem>")
-        self._K = {seq: read_intrinsics(self.root / seq / "intrinsics.txt") for seq in {s for s, _ in self.items}}
+        self._K = {seq: sequence_intrinsics(self.root / seq) for seq in {s for s, _ in self.items}}
         cat_file = self.root / "categories.txt"
         self._cats = cat_file.read_text().split("\n") if cat_file.is_file() else []
 
@@ -347,6 +333,10 @@ class SlowTVDataset(VideoDataset):
 
     def intrinsics(self, seq: str, stem: str) -> np.ndarray:
         return self._K[seq]
+
+    def unknown_intrinsics(self) -> list[str]:
+        """Sequences whose K is unknown (NaN): only a run that learns K can train on them."""
+        return sorted(seq for seq, K in self._K.items() if is_unknown_K(K))
 
     def category(self, seq: str) -> str:
         i = int(seq) if seq.isdigit() else -1

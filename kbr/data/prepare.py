@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from kbr.data.base import read_intrinsics
+from kbr.data.intrinsics import UNKNOWN_MARKER, has_intrinsics_state, is_unknown_K, sequence_intrinsics
 from kbr.geometry import scale_intrinsics
 from kbr.io import atomic_output
 
@@ -26,7 +26,7 @@ from kbr.io import atomic_output
 def convert_sequence(args) -> tuple[str, int]:
     src, dst, shape, quality = args
     dst.mkdir(parents=True, exist_ok=True)
-    K = read_intrinsics(src / "intrinsics.txt")
+    K = sequence_intrinsics(src)   # NaN where the sequence's K is unknown (--intrinsics learned)
     n, size = 0, None
     for f in sorted(src.glob("*.png")):
         out = dst / f"{f.stem}.jpg"
@@ -46,6 +46,9 @@ def convert_sequence(args) -> tuple[str, int]:
     if size is None and shape is not None:   # all converted before: the size comes from any source frame
         first = next(iter(sorted(src.glob("*.png"))), None)
         size = cv2.imread(str(first)).shape[:2] if first is not None else shape
+    if is_unknown_K(K):   # unknown stays unknown: the marker travels, no intrinsics.txt is made up
+        shutil.copy2(src / UNKNOWN_MARKER, dst / UNKNOWN_MARKER)
+        return src.name, n
     # Native size (no --shape): the intrinsics are copied unchanged.
     Ks = K if shape is None else scale_intrinsics(torch.from_numpy(K), shape[1] / size[1], shape[0] / size[0]).numpy()
     with atomic_output(dst / "intrinsics.txt", keep_suffix=True) as tmp:
@@ -58,9 +61,9 @@ def prepare_slowtv(root: Path, out: Path, shape: tuple[int, int] | None = None, 
     """Convert every sequence of ``root`` into ``out``; ``shape`` (h, w) resizes, None keeps the size."""
     if not (root / "splits").is_dir():
         raise FileNotFoundError(f"'{root}' is not a SlowTV root (no splits/ folder)")
-    seqs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "intrinsics.txt").is_file())
+    seqs = sorted(p for p in root.iterdir() if p.is_dir() and has_intrinsics_state(p))
     if not seqs:
-        raise FileNotFoundError(f"no sequence folders with intrinsics.txt under '{root}'")
+        raise FileNotFoundError(f"no sequence folders with intrinsics.txt (or an {UNKNOWN_MARKER} marker) under '{root}'")
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(s, out / s.name, shape, quality) for s in seqs]
     with ProcessPoolExecutor(workers) as ex:

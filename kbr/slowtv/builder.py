@@ -2,7 +2,8 @@
 
     <out>/videos/<seq>.mp4            downloaded videos (URL lists only)
     <out>/<seq>/<frame:010d>.png      kept frames, numbered at the extraction rate (gaps between chunks)
-    <out>/<seq>/intrinsics.txt        4x4 K from COLMAP (one shared camera)
+    <out>/<seq>/intrinsics.txt        4x4 K from COLMAP (one shared camera); with --intrinsics learned
+                                      an ``intrinsics_unknown`` marker instead (kbr.data.intrinsics)
     <out>/categories.txt              one category per sequence, in order
     <out>/splits/{all,<category>,<seq>}/{train,val}_files.txt
 """
@@ -18,10 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kbr.data.intrinsics import UNKNOWN_MARKER, mark_unknown
 from kbr.io import atomic_output, atomic_write_text
+from kbr.slowtv.videos import VIDEO_EXTS, VideoInputError, check_videos, list_videos, open_video  # noqa: F401 - re-exported
 
 log = logging.getLogger(__name__)
-VIDEO_EXTS = (".mp4", ".mkv", ".webm", ".mov", ".avi")
 
 
 class BuildError(RuntimeError):
@@ -48,6 +50,9 @@ class BuildConfig:
 # supports +-1 (conf/data/kbr_mix.yaml max_offset), the others +-1..5.
 CATEGORIES = ("natural", "driving", "underwater")
 SPLIT_RULES = ("official", "tail")
+# colmap: one shared camera per video (intrinsics.txt); learned: no COLMAP, the K marked unknown, for
+# training with learned intrinsics only (method.learn_K=true).
+INTRINSICS_SOURCES = ("colmap", "learned")
 
 
 def read_categories(category_file: str | Path, n_videos: int) -> list[str]:
@@ -72,21 +77,7 @@ def top_category(cat: str) -> str:
     return cat.split("-")[0].strip().lower()
 
 
-# --- 1. videos ---------------------------------------------------------------------------------
-def list_videos(videos: str | Path, out: Path) -> list[tuple[str, Path, str | None]]:
-    """(seq, local path, url or None) per sequence, in sequence order."""
-    videos = Path(videos)
-    if videos.is_dir():
-        files = sorted(p for p in videos.iterdir() if p.suffix.lower() in VIDEO_EXTS)
-        if not files:
-            raise FileNotFoundError(f"no video files ({', '.join(VIDEO_EXTS)}) in '{videos}'")
-        return [(f"{i:05d}", f, None) for i, f in enumerate(files)]
-    if not videos.is_file():
-        raise FileNotFoundError(f"--videos '{videos}' is neither a URL list file nor a folder of videos")
-    urls = [ln.strip() for ln in videos.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    return [(f"{i:05d}", out / "videos" / f"{i:05d}.mp4", u) for i, u in enumerate(urls)]
-
-
+# --- 1. videos (listed and checked by kbr.slowtv.videos) ----------------------------------------
 def download(url: str, dest: Path) -> Path:
     """720p video-only download with yt-dlp; resumable (.part files are continued)."""
     if dest.is_file():
@@ -123,7 +114,7 @@ def extract_frames(video: Path, seq_dir: Path, cfg: BuildConfig, progress: bool 
     done = seq_dir / ".frames_done"
     if done.is_file():
         return sorted(p.stem for p in seq_dir.glob("*.png"))
-    cap = cv2.VideoCapture(str(video))
+    cap = open_video(video)
     if not cap.isOpened():
         raise BuildError(f"cannot open or decode video '{video}'")
     src_fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
@@ -266,6 +257,7 @@ def estimate_intrinsics(seq_dir: Path, stems: list[str], cfg: BuildConfig) -> np
         if len(group) >= 2 and 2 * len(group) > len(estimates):
             K = np.median(np.stack(group), axis=0)
             atomic_write_text(out, "\n".join(" ".join(f"{v:.6f}" for v in row) for row in K) + "\n")
+            (seq_dir / UNKNOWN_MARKER).unlink(missing_ok=True)   # an earlier --intrinsics learned build's
             log.info("%s: focal %.2f px, the median of %d agreeing COLMAP windows of %d", seq_dir.name, K[0, 0],
                      len(group), attempt)
             return K
@@ -312,16 +304,20 @@ def write_splits(out: Path, seqs: list[str], categories: list[str], cfg: BuildCo
 
 
 def build(videos: str | Path, out: str | Path, cfg: BuildConfig | None = None,
-          category_file: str | Path | None = None, progress: bool = True, category: str | None = None
-          ) -> dict[str, str]:
+          category_file: str | Path | None = None, progress: bool = True, category: str | None = None,
+          intrinsics: str = "colmap") -> dict[str, str]:
     """Run every step for every sequence; a failing sequence is logged and skipped, not fatal.
     Returns {seq: 'ok' | error message}.
 
     Each video needs its category (``category_file``, one per video, or one ``category`` for all):
-    it sets the support offsets a sequence trains with, so it is never guessed."""
+    it sets the support offsets a sequence trains with, so it is never guessed. ``intrinsics``:
+    ``colmap`` estimates each video's camera; ``learned`` skips COLMAP and marks the K unknown.
+    Local videos that cannot be built stop everything before anything is written (VideoInputError)."""
     cfg = cfg or BuildConfig()
     if cfg.split_rule not in SPLIT_RULES:
         raise ValueError(f"split_rule must be one of {', '.join(SPLIT_RULES)}, got '{cfg.split_rule}'")
+    if intrinsics not in INTRINSICS_SOURCES:
+        raise ValueError(f"intrinsics must be one of {', '.join(INTRINSICS_SOURCES)}, got '{intrinsics}'")
     out = Path(out)
     entries = list_videos(videos, out)
     if (category_file is None) == (category is None):
@@ -335,6 +331,7 @@ def build(videos: str | Path, out: str | Path, cfg: BuildConfig | None = None,
             raise ValueError(f"unknown category '{category}': expected one of "
                              f"{', '.join(c.capitalize() for c in CATEGORIES)} (optionally with -subcategory)")
         cats = [category] * len(entries)
+    check_videos(entries, cfg.trim_s)
     out.mkdir(parents=True, exist_ok=True)
     status, built, built_cats = {}, [], []
     for (seq, path, url), cat in zip(entries, cats):
@@ -342,7 +339,10 @@ def build(videos: str | Path, out: str | Path, cfg: BuildConfig | None = None,
             if url is not None:
                 download(url, path)
             stems = extract_frames(path, out / seq, cfg, progress)
-            estimate_intrinsics(out / seq, stems, cfg)
+            if intrinsics == "colmap":
+                estimate_intrinsics(out / seq, stems, cfg)
+            elif mark_unknown(out / seq).name != UNKNOWN_MARKER:
+                log.info("%s: keeps the intrinsics.txt of an earlier COLMAP build", seq)
             status[seq] = "ok"
             built.append(seq)
             built_cats.append(cat)

@@ -34,3 +34,11 @@ periodic_eval:
   n_images: ${oc.select:data.eval.every_n_images,100}
   paths: ${paths}           # the conf/eval datasets' folders
   at_start: true            # also at step 0 of a fresh run: the curve's start
+# The pose network's learned K (method.learn_K=true; kbr/learned_intrinsics.py): at every checkpoint and at the
+# end, per training sequence (up to max_sequences per dataset, the median over pairs_per_sequence frame pairs),
+# <checkpoints>/intrinsics_learned.txt (normalised and in pixels) and K_learned/{fx,fy,cx,cy} in the logs.
+learned_intrinsics:
+  _target_: kbr.learned_intrinsics.LearnedIntrinsics
+  dirpath: ${paths.output_dir}/checkpoints
+  pairs_per_sequence: 8
+  max_sequences: 8

@@ -1,0 +1,40 @@
+"""A video file of the procedural scenes with a known camera: a stand-in for a phone video whose
+intrinsics the tests and ``benchmarks/own_video_K.py`` know (what training with learned K must find)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from kbr.data.synthetic.scene import random_scene
+from kbr.data.synthetic.trajectory import random_trajectory
+
+
+def render_video(path: str | Path, n_frames: int = 40, shape: tuple[int, int] = (96, 160), focal: float = 0.8,
+                 fps: float = 10.0, seed: int = 0, kind: str = "natural") -> np.ndarray:
+    """Write ``n_frames`` consecutive frames of a hand-held walk (``kind`` 'natural') or a drive as an
+    mp4v ``path`` at ``fps``; returns the 4x4 K of its (h, w) = ``shape`` frames: fx = fy = ``focal``
+    x w, the principal point at the image centre. The renderer's pixel centres sit at integer
+    coordinates (the corrected convention: normalised cx = (cx + 0.5) / w = 0.5)."""
+    path = Path(path)
+    h, w = shape
+    rng = np.random.default_rng(seed)
+    # The camera sway (a stream of its own) rotates the view between frames: the rotation is what
+    # pins the focal length (under pure translation K and depth trade off).
+    poses = random_trajectory(rng, kind, n_frames, np.random.default_rng([seed, 7]))
+    scene = random_scene(rng, kind, float(poses[-1, 2, 3]) + 2)
+    K = np.eye(4)
+    K[0, 0] = K[1, 1] = focal * w
+    K[0, 2], K[1, 2] = (w - 1) / 2, (h - 1) / 2
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV cannot write the mp4v video '{path}'")
+    try:
+        for pose in poses:
+            rgb, _ = scene.render(K, pose, h, w)
+            writer.write((rgb[..., ::-1] * 255 + 0.5).astype(np.uint8))
+    finally:
+        writer.release()
+    return K
