@@ -188,3 +188,21 @@ def test_frame_items_are_the_split_lines():
     assert len(pickle.dumps(items)) < 400
     with pytest.raises(ValueError, match="not a frame number"):
         items.append("00003", "frame7")
+
+
+def test_unknown_intrinsics_stay_unknown_in_the_shards(tiny_synthetic, tmp_path, capsys):
+    """A sequence built with --intrinsics learned (the intrinsics_unknown marker, no intrinsics.txt) is
+    written with NaN K, so a run from the shards refuses fixed K exactly as one from the files."""
+    from kbr.data.intrinsics import UNKNOWN_MARKER
+
+    root = tmp_path / "root"
+    shutil.copytree(tiny_synthetic, root)
+    seq = sorted(p.parent.name for p in root.glob("*/intrinsics.txt"))[0]
+    (root / seq / "intrinsics.txt").unlink()
+    (root / seq / UNKNOWN_MARKER).write_text("unknown\n")
+    write(root, tmp_path / "s", capsys)
+    files, shards = SlowTVDataset(root), SlowTVShardDataset(tmp_path / "s")
+    assert shards.unknown_intrinsics() == files.unknown_intrinsics() == [seq]
+    samples = [shards[(j, 0, None)] for j, (s, _) in enumerate(shards.items) if s == seq]
+    loaded = [x for x in samples if shards.items[x["index"]][0] == seq]   # not redrawn into another sequence
+    assert loaded and all(torch.isnan(torch.as_tensor(x["K"])[[0, 1, 0, 1], [0, 1, 2, 2]]).all() for x in loaded)

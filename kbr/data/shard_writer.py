@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from kbr.data import kitti, mannequin
-from kbr.data.base import read_intrinsics
+from kbr.data.intrinsics import INTRINSICS_FILE, UNKNOWN_MARKER, sequence_intrinsics
 from kbr.data.shards import DATA_FORMAT, FORMAT_VERSION, INDEX_NAME, ShardFrames
 from kbr.io import atomic_write_bytes, save_npz
 
@@ -78,16 +78,18 @@ def _root(root: Path) -> Path:
 
 
 def slowtv_tree(root: Path) -> Tree:
-    """Every ``<root>/<seq>/`` with ``intrinsics.txt`` and frames, K per sequence, the root's splits/."""
+    """Every ``<root>/<seq>/`` with ``intrinsics.txt`` (or the ``intrinsics_unknown`` marker of a
+    ``--intrinsics learned`` build: NaN K) and frames, K per sequence, the root's splits/."""
     if not (_root(root) / "splits").is_dir():
         raise FileNotFoundError(f"'{root}' is not a SlowTV-layout root (no splits/ folder)")
-    seqs = [(d.name, f) for d in sorted(p for p in root.iterdir() if p.is_dir() and (p / "intrinsics.txt").is_file())
+    has_K = (INTRINSICS_FILE, UNKNOWN_MARKER)
+    seqs = [(d.name, f) for d in sorted(p for p in root.iterdir() if p.is_dir() and any((p / n).is_file() for n in has_K))
             if (f := _frames(d, IMAGE_SUFFIXES))]
     if not seqs:
-        raise FileNotFoundError(f"no sequence folders with intrinsics.txt and frames under '{root}'")
+        raise FileNotFoundError(f"no sequence folders with intrinsics.txt (or {UNKNOWN_MARKER}) and frames under '{root}'")
     splits = {str(p.relative_to(root / "splits")): p for p in sorted((root / "splits").rglob("*")) if p.is_file()}
     cats = root / "categories.txt"
-    return Tree(seqs, np.stack([read_intrinsics(root / s / "intrinsics.txt") for s, _ in seqs]), splits,
+    return Tree(seqs, np.stack([sequence_intrinsics(root / s) for s, _ in seqs]), splits,
                 cats if cats.is_file() else None)
 
 
