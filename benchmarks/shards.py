@@ -190,11 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     res: dict = {"copy": copy_cost(root, cache / "slowtv_jpg_shards")}
     files = dl.build_dataset("slowtv_jpg", root)
     shards = shard_dataset(cache / "slowtv_jpg_shards", files)
-    from kbr.data.shard_store import upload_folder
+    from kbr.data.shard_store import publish
 
     bucket, node_cache = cache / "slowtv_jpg_bucket", cache / "slowtv_jpg_node_cache"
     shutil.rmtree(bucket, ignore_errors=True)
-    upload_folder(cache / "slowtv_jpg_shards", f"file://{bucket}")
+    publish(cache / "slowtv_jpg_shards", f"file://{bucket}")
     url = shard_dataset(f"file://{bucket}", files, {"cache_dir": node_cache})
     res["rate"] = rates({"files": files, "shards": shards, "url": url}, a.workers, a.batches, a.rounds, node_cache)
     frame_bytes = np.mean([f.stat().st_size for f in root.glob("*/*.jpg")])

@@ -53,6 +53,16 @@ def save_kbr_checkpoint(path: Path, depth: DepthNet, pose: PoseNet | None, depth
     return path
 
 
+def small_kbr_checkpoint(path: Path, seed: int) -> Path:
+    """A kbr-format checkpoint of small random (perturbed) networks, the pose network learning K."""
+    torch.manual_seed(seed)
+    dcfg = {"encoder": ENC, "pretrained": False, "num_scales": 4, "decoder_channels": [8, 16, 32, 64, 128]}
+    pcfg = {"encoder": ENC, "pretrained": False, "learn_K": True, "hidden": 16}
+    depth, pose = DepthNet(**dcfg).eval(), PoseNet(**pcfg).eval()
+    perturb(depth, pose, seed=seed)
+    return save_kbr_checkpoint(path, depth, pose, dcfg, pcfg)
+
+
 @pytest.fixture(scope="module")
 def nets():
     return official_nets()

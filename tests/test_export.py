@@ -15,8 +15,7 @@ from kbr.cli.export import main
 from kbr.export import (CHECK_SIZES, OPSET, ExportError, OnnxDepth, OnnxPose, TorchScriptModel, export_checkpoint,
                         export_model, load_exported, read_metadata)
 from kbr.geometry import sigmoid_to_depth
-from kbr.nets import DepthNet, PoseNet
-from test_checkpoints import ENC, official_nets, perturb, save_kbr_checkpoint
+from test_checkpoints import official_nets, small_kbr_checkpoint
 
 SMALL = ((64, 96), (96, 128))   # export-time check sizes of the fast tests (the default ones: one test below)
 SIZES = "64x96,96x128"
@@ -25,12 +24,7 @@ SIZES = "64x96,96x128"
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory) -> Path:
     """A kbr-format checkpoint: small decoder, learned-K pose network, random weights everywhere."""
-    torch.manual_seed(5)
-    dcfg = {"encoder": ENC, "pretrained": False, "num_scales": 4, "decoder_channels": [8, 16, 32, 64, 128]}
-    pcfg = {"encoder": ENC, "pretrained": False, "learn_K": True, "hidden": 16}
-    depth, pose = DepthNet(**dcfg).eval(), PoseNet(**pcfg).eval()
-    perturb(depth, pose, seed=5)
-    return save_kbr_checkpoint(tmp_path_factory.mktemp("ckpt") / "last.ckpt", depth, pose, dcfg, pcfg)
+    return small_kbr_checkpoint(tmp_path_factory.mktemp("ckpt") / "last.ckpt", seed=5)
 
 
 @pytest.fixture(scope="module")

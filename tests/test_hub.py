@@ -11,21 +11,14 @@ import torch
 import kbr
 from kbr.hub import ImagePredictor, cached_checkpoint
 from kbr.predict import KBRModel, network_shape, to_network_input
-from test_checkpoints import ENC, perturb, save_kbr_checkpoint
+from test_checkpoints import small_kbr_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory) -> Path:
-    torch.manual_seed(11)
-    dcfg = {"encoder": ENC, "pretrained": False, "num_scales": 4, "decoder_channels": [8, 16, 32, 64, 128]}
-    pcfg = {"encoder": ENC, "pretrained": False, "learn_K": True, "hidden": 16}
-    from kbr.nets import DepthNet, PoseNet
-
-    depth, pose = DepthNet(**dcfg).eval(), PoseNet(**pcfg).eval()
-    perturb(depth, pose, seed=11)
-    return save_kbr_checkpoint(tmp_path_factory.mktemp("ckpt") / "kbr-small.ckpt", depth, pose, dcfg, pcfg)
+    return small_kbr_checkpoint(tmp_path_factory.mktemp("ckpt") / "kbr-small.ckpt", seed=11)
 
 
 def test_hub_load_is_kbr_load_model(ckpt):

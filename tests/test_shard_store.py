@@ -13,7 +13,7 @@ import torch
 from kbr.cli.prepare import main as prepare_main
 from kbr.data.base import FrameError
 from kbr.data.sampler import GroupedBatchSampler
-from kbr.data.shard_store import ChunkCache, upload_folder
+from kbr.data.shard_store import ChunkCache, publish
 from kbr.data.shards import ShardFrames, SlowTVShardDataset, open_shards
 
 CHUNK_MB = "0.05"
@@ -26,7 +26,7 @@ def remote(tiny_synthetic, tmp_path_factory):
     local = base / "local"
     assert prepare_main(["shards", "slowtv", "--root", str(tiny_synthetic), "--out", str(local), "--chunk-mb", CHUNK_MB]) == 0
     published = base / "bucket" / "tiny"
-    copied = upload_folder(local, f"file://{published}")
+    copied, _ = publish(local, f"file://{published}")
     assert copied == sum(p.stat().st_size for p in local.rglob("*") if p.is_file())
     return local, f"file://{published}"
 
@@ -187,7 +187,7 @@ def test_s3_through_a_local_s3_server(remote, tmp_path):
         boto3.client("s3", endpoint_url=f"http://127.0.0.1:{port}", aws_access_key_id="test",
                      aws_secret_access_key="test", region_name="us-east-1").create_bucket(Bucket="kbr-bucket")
         local, _ = remote
-        upload_folder(local, "s3://kbr-bucket/tiny", opts)
+        publish(local, "s3://kbr-bucket/tiny", opts)
         frames = ShardFrames("s3://kbr-bucket/tiny", cache_dir=tmp_path / "c", storage_options=opts)
         ref = ShardFrames(local)
         for seq, stem in all_keys(ref):

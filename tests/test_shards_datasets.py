@@ -15,11 +15,11 @@ from kbr.augment import AspectRatioAug, PhotometricAug
 from kbr.cli.prepare import main as prepare_main
 from kbr.data.kitti import KittiRawDataset
 from kbr.data.mannequin import MannequinDataset, read_calibration
-from kbr.data.sampler import GroupedBatchSampler
 from kbr.data.shard_datasets import (KittiShardDataset, MannequinShardDataset, kitti_dataset,
                                      mannequin_dataset)
 from kbr.data.shards import SlowTVShardDataset, load_index
 from test_mix_kitti import make_kitti, make_mannequin
+from test_shards import batches   # the file-vs-shard comparison's loader, seeded alike
 
 CHUNK_MB = "0.02"   # 20 kB: several chunks per sequence
 DRIVES = ("2011_09_26/2011_09_26_drive_0001_sync", "2011_09_26/2011_09_26_drive_0002_sync")
@@ -151,16 +151,6 @@ def datasets(kind, trees, mode, ar, shape):
     for ds in (files, shard):
         ds.ar_aug = AspectRatioAug(ref_shape=(32, 64), p=1.0) if ar else None
     return files, shard
-
-
-def batches(ds, ar, epochs=2):
-    sampler = GroupedBatchSampler([ds.group(i) for i in range(len(ds))], 2, shuffle=True, drop_last=True, seed=5,
-                                  item_seeds=True, ar_aug=ds.ar_aug if ar else None,
-                                  shapes=[ds.item_shape(i) for i in range(len(ds))])
-    loader = torch.utils.data.DataLoader(ds, batch_sampler=sampler, num_workers=1)
-    for e in range(epochs):
-        sampler.set_epoch(e)
-        yield from loader
 
 
 @pytest.mark.parametrize("kind,shape", [("mannequin", (36, 64)), ("kitti", (32, 96))])

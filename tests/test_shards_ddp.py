@@ -11,7 +11,7 @@ from conftest import tiny_overrides
 
 from kbr.cli.prepare import main as prepare_main
 from kbr.data.sampler import GroupedBatchSampler
-from kbr.data.shard_store import upload_folder
+from kbr.data.shard_store import publish
 from kbr.data.shards import SlowTVShardDataset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,7 +22,7 @@ def test_two_ranks_split_each_epoch_of_shards_without_overlap(tiny_synthetic, tm
     local = tmp_path / "local"
     assert prepare_main(["shards", "slowtv", "--root", str(tiny_synthetic), "--out", str(local), "--chunk-mb", "0.05"]) == 0
     url = f"file://{tmp_path / 'bucket'}"
-    upload_folder(local, url)
+    publish(local, url)
     cache, record = tmp_path / "node-cache", tmp_path / "record"
     over = [o for o in tiny_overrides(tiny_synthetic, tmp_path / "run") if not o.startswith("data.num_workers")]
     cmd = [sys.executable, str(ROOT / "train.py"), *over, "data.batch_size=1", "data.num_workers=2",

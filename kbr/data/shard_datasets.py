@@ -18,72 +18,7 @@ import numpy as np
 from kbr.data.base import FrameError, VideoDataset
 from kbr.data.kitti import KittiRawDataset
 from kbr.data.mannequin import MannequinDataset
-from kbr.data.shards import FrameItems, ShardFrames, decode_frame, open_shards, require_litdata
-
-
-def read_items(split_file: Path, parse_line, has_frame, expected: str, where: str | Path) -> FrameItems:
-    """A split file's items by the file loader's ``parse_line``, every frame checked against the shards
-    (as ``VideoDataset.read_split`` checks the disk); errors name the file and line."""
-    items, missing = FrameItems(), []
-    for n, line in enumerate(split_file.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            seq, stem = parse_line(line.split())
-            items.append(seq, stem)
-        except (ValueError, IndexError, KeyError):
-            raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'") from None
-        if not has_frame(seq, stem):
-            missing.append(f"{seq}/{stem}")
-    if missing:
-        raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent from the shards "
-                                f"'{where}', e.g. {missing[:3]}")
-    if not items:
-        raise ValueError(f"split file '{split_file}' is empty: expected lines '{expected}'")
-    return items
-
-
-class ShardHooks:
-    """VideoDataset's frame hooks read from a shard folder; ``shard_seq`` maps an item's sequence to the
-    shards' name for it. Put first in the bases, before the file loader it stands in for."""
-
-    shards: Path
-    frames: ShardFrames
-    _native: dict[str, tuple[int, int]]
-
-    def attach_shards(self, shards: str | Path, kind: str, shard_options: dict | None) -> dict[str, np.ndarray]:
-        """Open the shards (a folder, or a URL through the node's chunk cache: kbr.data.shards.open_shards),
-        checked to hold ``kind``, and return the index keys only that layout has; ``self.shards`` is then
-        the local folder with the index and the split files."""
-        self.frames = open_shards(shards, shard_options)
-        self.shards = Path(self.frames.folder)
-        if self.frames.kind != kind:
-            raise ValueError(f"shard folder '{shards}' holds {self.frames.kind} shards, not {kind}: write them with "
-                             f"kbr-prepare shards {kind} --root ROOT --out DIR")
-        return self.frames.extra
-
-    def shard_seq(self, seq: str) -> str:
-        return seq
-
-    def has_frame(self, seq: str, stem: str) -> bool:
-        return self.frames.lookup(self.shard_seq(seq), stem) >= 0
-
-    def read_frame(self, seq: str, stem: str, reduce: int = 1) -> np.ndarray:
-        return decode_frame(self.frames.read(self.shard_seq(seq), stem), reduce,
-                            f"{seq}/{stem} in '{self.frames.location}'")
-
-    def frame_suffix(self, seq: str) -> str:
-        return str(self.frames.exts[self.frames.seq_id[self.shard_seq(seq)]]).lower()
-
-    def native_shape(self, seq: str) -> tuple[int, int]:
-        if seq not in self._native:
-            h, w = self.frames.shapes[self.frames.seq_id[self.shard_seq(seq)]]
-            self._native[seq] = (int(h), int(w))
-        return self._native[seq]
-
-    def load_eval(self, i: int) -> dict:
-        raise NotImplementedError("ground truth is not in the shards: evaluate from the file tree "
-                                  "(mannequin_dataset and kitti_dataset build the file loader for mode=test)")
+from kbr.data.shards import ShardHooks, read_split_items, wants_shards
 
 
 class MannequinShardDataset(ShardHooks, MannequinDataset):
@@ -101,7 +36,7 @@ class MannequinShardDataset(ShardHooks, MannequinDataset):
         if not self.split_file.is_file():
             held = sorted(p.name for p in (self.shards / "splits").glob("*_files.txt"))
             raise FileNotFoundError(f"missing Mannequin split file '{self.split_file}' (the shards hold {held})")
-        self.items = read_items(self.split_file, self._parse_line, self.has_frame, "<seq> <stem>",
+        self.items = read_split_items(self.split_file, self._parse_line, self.has_frame, "<seq> <stem>",
                                 self.frames.location)
         self._frame_K, self._calib_error = idx["frame_K"], idx["calib_error"]
 
@@ -139,26 +74,14 @@ class KittiShardDataset(ShardHooks, KittiRawDataset):
             held = sorted(p.name for p in splits.iterdir()) if splits.is_dir() else []
             raise FileNotFoundError(f"missing KITTI split file '{self.split_file}' (splits in these shards: "
                                     f"{held or 'none'}; kbr-prepare shards kitti --split NAME writes another)")
-        self.items = read_items(self.split_file, self._parse_line, self.has_frame,
+        self.items = read_split_items(self.split_file, self._parse_line, self.has_frame,
                                 "<date>/<drive>_sync <frame> <l|r>", self.frames.location)
-
-
-def _shards_wanted(format: str, mode: str, shards_root, key: str) -> bool:
-    """Whether ``data.format`` asks for shards here; the test split always reads files."""
-    if format not in ("files", "shards"):
-        raise ValueError(f"data.format must be 'files' or 'shards', got '{format}'")
-    if format == "files" or mode == "test":
-        return False
-    if not shards_root:
-        raise ValueError(f"data.format=shards needs {key}: the folder kbr-prepare shards wrote")
-    require_litdata()
-    return True
 
 
 def mannequin_dataset(root: str | Path, format: str = "files", shards_root: str | Path | None = None,
                       mode: str = "train", shard_options: dict | None = None, **kwargs) -> MannequinDataset:
     """``format``: ``files`` reads ``root``; ``shards`` reads ``shards_root`` (kbr-prepare shards mannequin)."""
-    if _shards_wanted(format, mode, shards_root, "the Mannequin shards_root"):
+    if wants_shards(format, mode, shards_root, "the Mannequin shards_root"):
         return MannequinShardDataset(shards_root, mode=mode, shard_options=shard_options, **kwargs)
     return MannequinDataset(root, mode=mode, **kwargs)
 
@@ -166,6 +89,6 @@ def mannequin_dataset(root: str | Path, format: str = "files", shards_root: str 
 def kitti_dataset(root: str | Path, format: str = "files", shards_root: str | Path | None = None,
                   mode: str = "train", shard_options: dict | None = None, **kwargs) -> KittiRawDataset:
     """``format``: ``files`` reads ``root``; ``shards`` reads ``shards_root`` (kbr-prepare shards kitti)."""
-    if _shards_wanted(format, mode, shards_root, "the KITTI shards_root"):
+    if wants_shards(format, mode, shards_root, "the KITTI shards_root"):
         return KittiShardDataset(shards_root, mode=mode, shard_options=shard_options, **kwargs)
     return KittiRawDataset(root, mode=mode, **kwargs)

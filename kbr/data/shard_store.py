@@ -46,10 +46,14 @@ def filesystem(url: str, storage_options: dict | None = None):
                          "pip install s3fs / gcsfs)") from None
 
 
+def url_folder(base: str | os.PathLike, url: str) -> Path:
+    """One folder per URL under ``base``: the same for every process of a node, distinct per URL."""
+    return Path(base) / hashlib.sha1(url.rstrip("/").encode()).hexdigest()[:16]
+
+
 def default_cache_dir(url: str) -> Path:
-    """The node's cache folder of a URL: the same for every process of the node, distinct per URL."""
-    base = Path(os.environ.get("KBR_SHARD_CACHE", Path(tempfile.gettempdir()) / "kbr-shard-cache"))
-    return base / hashlib.sha1(url.rstrip("/").encode()).hexdigest()[:16]
+    """The node's cache folder of a URL."""
+    return url_folder(os.environ.get("KBR_SHARD_CACHE", Path(tempfile.gettempdir()) / "kbr-shard-cache"), url)
 
 
 @contextmanager
@@ -142,9 +146,10 @@ class ChunkCache:
         except FileNotFoundError:
             pass
         with locked(self.dir / "locks" / f"{name}.lock"):
-            if not (path.is_file() and path.stat().st_size == size):   # another process may have got it meanwhile
-                self._get(name, path, size)
-                self.downloads += 1
+            if path.is_file() and path.stat().st_size == size:   # another process got it meanwhile
+                return path
+            self._get(name, path, size)
+            self.downloads += 1
         self.evict(keep=name)
         return path
 
@@ -152,9 +157,6 @@ class ChunkCache:
         """Forget a cached chunk that read back wrong: the next use downloads it again."""
         with locked(self.dir / "locks" / f"{name}.lock"):
             (self.dir / name).unlink(missing_ok=True)
-
-    def cached_bytes(self) -> int:
-        return sum(f.stat().st_size for f in self.dir.glob(CHUNK_GLOB))
 
     def evict(self, keep: str | None = None) -> int:
         """Delete least recently used chunks until at most ``max_bytes`` remain; returns how many went."""
@@ -180,8 +182,7 @@ class ChunkCache:
 
 def default_staging_dir(url: str) -> Path:
     """Where ``kbr-prepare shards --out URL`` writes before the copy: kept, so a rerun resumes."""
-    base = Path(tempfile.gettempdir()) / "kbr-shard-staging"
-    return base / hashlib.sha1(url.rstrip("/").encode()).hexdigest()[:16]
+    return url_folder(Path(tempfile.gettempdir()) / "kbr-shard-staging", url)
 
 
 def publish(local: str | os.PathLike, url: str, storage_options: dict | None = None) -> tuple[int, float]:
@@ -223,8 +224,3 @@ def publish(local: str | os.PathLike, url: str, storage_options: dict | None = N
                 time.sleep(0.5 * 2 ** attempt)
         total += size
     return total, time.perf_counter() - t0
-
-
-def upload_folder(local: str | os.PathLike, url: str, storage_options: dict | None = None) -> int:
-    """``publish`` returning only the bytes copied (tests, benchmarks)."""
-    return publish(local, url, storage_options)[0]

@@ -134,12 +134,10 @@ class ShardFrames:
         if g < 0:
             raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.location}'")
         c = self.chunk_of(g)
-        for attempt in range(self.retries + 1):
+        for attempt in range(self.retries):
             try:
                 return self._read(seq, stem, g, c)
             except FrameError:
-                if attempt == self.retries:
-                    raise
                 self.n_retries += 1
                 # A transient fault (a file system hiccup, a chunk being replaced, a bad download):
                 # forget the mapping (and the cached copy), wait, and read again.
@@ -147,7 +145,7 @@ class ShardFrames:
                 if self.cache is not None:
                     self.cache.discard(self.chunk_files[c])
                 time.sleep(self.retry_wait_s * 2 ** attempt)
-        raise AssertionError("unreachable")
+        return self._read(seq, stem, g, c)   # the last try: its FrameError makes the loader redraw
 
     def _read(self, seq: str, stem: str, g: int, c: int) -> np.ndarray:
         name, size = self.chunk_files[c], int(self.chunk_bytes[c])
@@ -219,32 +217,73 @@ class FrameItems:
         return (self[i] for i in range(len(self)))
 
 
-def read_split_lines(split_file: Path, has_frame, expected: str = "<seq> <stem>") -> FrameItems:
-    """``<seq> <stem>`` lines of a split file, every frame checked against the shards (as the file
-    loader checks them against the disk)."""
+def read_split_items(split_file: Path, parse_line, has_frame, expected: str, where: str | Path) -> FrameItems:
+    """A split file's items by the file loader's ``parse_line``, every frame checked against the shards
+    (as ``VideoDataset.read_split`` checks the disk); errors name the file and line."""
     items, missing = FrameItems(), []
     for n, line in enumerate(split_file.read_text().splitlines(), 1):
         if not line.strip():
             continue
-        parts = line.split()
-        if len(parts) < 2:
-            raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'")
-        seq, stem = parts[0], parts[1]
+        try:
+            seq, stem = parse_line(line.split())
+            items.append(seq, stem)
+        except (ValueError, IndexError, KeyError):
+            raise ValueError(f"{split_file}:{n}: expected '{expected}', got '{line}'") from None
         if not has_frame(seq, stem):
             missing.append(f"{seq}/{stem}")
-        try:
-            items.append(seq, stem)
-        except ValueError as e:
-            raise ValueError(f"{split_file}:{n}: {e}") from None
     if missing:
-        raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent from the shards, "
-                                f"e.g. {missing[:3]}")
+        raise FileNotFoundError(f"split file '{split_file}' names {len(missing)} frames absent from the shards "
+                                f"'{where}', e.g. {missing[:3]}")
     if not items:
         raise ValueError(f"split file '{split_file}' is empty: expected lines '{expected}'")
     return items
 
 
-class SlowTVShardDataset(SlowTVDataset):
+class ShardHooks:
+    """VideoDataset's frame hooks read from a shard folder; ``shard_seq`` maps an item's sequence to the
+    shards' name for it. Put first in the bases, before the file loader it stands in for
+    (``SlowTVShardDataset`` here, kbr.data.shard_datasets for Mannequin and KITTI)."""
+
+    shards: Path
+    frames: ShardFrames
+    _native: dict[str, tuple[int, int]]
+
+    def attach_shards(self, shards: str | Path, kind: str, shard_options: dict | None) -> dict[str, np.ndarray]:
+        """Open the shards (a folder, or a URL through the node's chunk cache: ``open_shards``), checked to
+        hold ``kind``, and return the index keys only that layout has; ``self.shards`` is then the local
+        folder with the index and the split files."""
+        self.frames = open_shards(shards, shard_options)
+        self.shards = Path(self.frames.folder)
+        if self.frames.kind != kind:
+            raise ValueError(f"shard folder '{shards}' holds {self.frames.kind} shards, not {kind}: write them with "
+                             f"kbr-prepare shards {kind} --root ROOT --out DIR")
+        return self.frames.extra
+
+    def shard_seq(self, seq: str) -> str:
+        return seq
+
+    def has_frame(self, seq: str, stem: str) -> bool:
+        return self.frames.lookup(self.shard_seq(seq), stem) >= 0
+
+    def read_frame(self, seq: str, stem: str, reduce: int = 1) -> np.ndarray:
+        return decode_frame(self.frames.read(self.shard_seq(seq), stem), reduce,
+                            f"{seq}/{stem} in '{self.frames.location}'")
+
+    def frame_suffix(self, seq: str) -> str:
+        return str(self.frames.exts[self.frames.seq_id[self.shard_seq(seq)]]).lower()
+
+    def native_shape(self, seq: str) -> tuple[int, int]:
+        if seq not in self._native:
+            h, w = self.frames.shapes[self.frames.seq_id[self.shard_seq(seq)]]
+            self._native[seq] = (int(h), int(w))
+        return self._native[seq]
+
+    def load_eval(self, i: int) -> dict:
+        raise NotImplementedError("ground truth is not in the shards: evaluate from the file tree (the "
+                                  "dataset factories, e.g. slowtv_dataset, build the file loader for mode=test)")
+
+
+class SlowTVShardDataset(ShardHooks, SlowTVDataset):
     """A SlowTV-layout dataset (the embedded synthetic one included) read from ``kbr-prepare shards``.
 
     Takes SlowTVDataset's arguments; ``shards`` is the shard folder or URL, ``shard_options`` the
@@ -254,46 +293,23 @@ class SlowTVShardDataset(SlowTVDataset):
     def __init__(self, shards: str | Path, split: str = "all", mode: str = "train", root=None, ext=None,
                  shard_options: dict | None = None, **kwargs):
         VideoDataset.__init__(self, name=kwargs.pop("name", f"slowtv-shards[{split}/{mode}]"), mode=mode, **kwargs)
-        self.frames = open_shards(shards, shard_options)
-        if self.frames.kind != "slowtv":
-            raise ValueError(f"shard folder '{shards}' holds {self.frames.kind} shards, not slowtv: write them with "
-                             "kbr-prepare shards slowtv --root ROOT --out DIR")
-        self.shards = self.frames.folder   # local: the folder itself; a URL: its cached metadata
-        self.root = self.shards
+        self.attach_shards(shards, "slowtv", shard_options)
+        self.root = self.shards   # local: the folder itself; a URL: its cached metadata
         split_file = self.shards / "splits" / split / f"{mode}_files.txt"
         if not split_file.is_file():
             avail = sorted(p.name for p in (self.shards / "splits").glob("*")) if (self.shards / "splits").is_dir() else []
             raise FileNotFoundError(f"missing split file 'splits/{split}/{mode}_files.txt' in the shards "
                                     f"'{shards}' (available splits: {avail or 'none'})")
         self.split_file = split_file
-        self.items = read_split_lines(split_file, self.has_frame)
+        self.items = read_split_items(split_file, lambda parts: (parts[0], parts[1]), self.has_frame,
+                                      "<seq> <stem>", self.frames.location)
         f = self.frames
-        used = self.items.names
-        self._K = {s: f.K[f.seq_id[s]].astype(np.float64) for s in used}
-        self._native = {s: tuple(int(v) for v in f.shapes[f.seq_id[s]]) for s in used}
+        self._K = {s: f.K[f.seq_id[s]].astype(np.float64) for s in self.items.names}
         self._cats = f.categories.split("\n") if f.categories else []
 
     def image_path(self, seq: str, stem: str) -> Path:   # for messages only: no file is read
         q = self.frames.seq_id.get(seq)
         return Path(self.frames.location) / seq / f"{stem}{self.frames.exts[q] if q is not None else ''}"
-
-    def frame_suffix(self, seq: str) -> str:
-        return str(self.frames.exts[self.frames.seq_id[seq]]).lower()
-
-    def has_frame(self, seq: str, stem: str) -> bool:
-        return self.frames.lookup(seq, stem) >= 0
-
-    def native_shape(self, seq: str) -> tuple[int, int]:
-        if seq not in self._native:
-            self._native[seq] = tuple(int(v) for v in self.frames.shapes[self.frames.seq_id[seq]])
-        return self._native[seq]
-
-    def read_frame(self, seq: str, stem: str, reduce: int = 1) -> np.ndarray:
-        return decode_frame(self.frames.read(seq, stem), reduce, f"{seq}/{stem} in '{self.frames.location}'")
-
-    def load_eval(self, i: int) -> dict:
-        raise NotImplementedError("ground-truth depth is not in the shards: evaluate from the file tree "
-                                  "(slowtv_dataset builds the file loader for mode=test)")
 
 
 def require_litdata() -> None:
@@ -324,16 +340,23 @@ def open_shards(location: str | Path, options: dict | None = None) -> ShardFrame
     return ShardFrames(location, **opts)
 
 
+def wants_shards(format: str, mode: str, shards_root, key: str) -> bool:
+    """Whether ``data.format`` asks for shards here; the test split (ground truth, which the shards do
+    not hold) always reads files. ``key`` names the missing setting in the error."""
+    if format not in ("files", "shards"):
+        raise ValueError(f"data.format must be 'files' or 'shards', got '{format}'")
+    if format == "files" or mode == "test":
+        return False
+    if not shards_root:
+        raise ValueError(f"data.format=shards needs {key}: the folder or URL kbr-prepare shards wrote")
+    require_litdata()
+    return True
+
+
 def slowtv_dataset(root: str | Path, format: str = "files", shards_root: str | Path | None = None,
                    mode: str = "train", shard_options: dict | None = None, **kwargs) -> SlowTVDataset:
     """``data.format``: ``files`` reads ``root``; ``shards`` reads ``shards_root`` (kbr-prepare shards), a
-    folder or a URL. The test split (ground-truth depth, which the shards do not hold) is always read
-    from ``root``."""
-    if format == "files" or (format == "shards" and mode == "test"):
-        return SlowTVDataset(root, mode=mode, **kwargs)
-    if format != "shards":
-        raise ValueError(f"data.format must be 'files' or 'shards', got '{format}'")
-    if not shards_root:
-        raise ValueError("data.format=shards needs data.shards_root: the folder or URL kbr-prepare shards wrote")
-    require_litdata()
-    return SlowTVShardDataset(shards_root, mode=mode, shard_options=shard_options, **kwargs)
+    folder or a URL. The test split is always read from ``root``."""
+    if wants_shards(format, mode, shards_root, "data.shards_root"):
+        return SlowTVShardDataset(shards_root, mode=mode, shard_options=shard_options, **kwargs)
+    return SlowTVDataset(root, mode=mode, **kwargs)
