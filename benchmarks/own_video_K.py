@@ -8,6 +8,13 @@ W, the principal point at the centre) and written as an mp4, built with ``kbr-sl
 initialisation as the run), at every checkpoint (``K_learned/*`` of the run's log) and after training
 (``intrinsics_learned.txt``), each with its error against the truth.
 
+Why the K goes where it goes, before and after training (``probe``): the training's photometric term
+against fx/W on frames of the clip rendered at the training size, once with their true depth and
+pose (lowest at the true focal: the data pins it) and once with the networks' own depth and pose (the
+curve the focal head descends: its minimum is where the K is driven), and the pose network against
+the clip's true motion (``benchmarks/learning.py``'s pose keys). A pose network that has not learned
+the motion drives the focal wherever its own wrong flow fits best, not to the truth.
+
     python benchmarks/own_video_K.py                     # 300 frames, 8 epochs (~300 steps): ~10 min on 2 cores
     python benchmarks/own_video_K.py --frames 600 --epochs 12 --out k.json
     python benchmarks/own_video_K.py --quick             # seconds: the plumbing only, numbers meaningless
@@ -40,8 +47,9 @@ def errors(est: dict[str, float], true: dict[str, float]) -> dict[str, float]:
     return out
 
 
-def initial_K(cfg) -> dict[str, float]:
-    """The learned K of the run's own initial networks: kbr.train.run's seeding and build order."""
+def initial_K(cfg):
+    """The learned K of the run's own initial networks (kbr.train.run's seeding and build order),
+    and those networks (a KBRModule)."""
     import lightning as L
     import torch
     from hydra.utils import instantiate
@@ -52,7 +60,91 @@ def initial_K(cfg) -> dict[str, float]:
     dm = instantiate(cfg.data, _partial_=True)(ar_aug=instantiate(cfg.aug.aspect_ratio))
     model = instantiate(cfg.model, viz_dir=None, **cfg.loss)
     rows = LearnedIntrinsics(Path(cfg.paths.output_dir)).predict(dm, model.pose_net, torch.device("cpu"))
-    return {k: float(np.median([r[k] for r in rows])) for k in KEYS}
+    return {k: float(np.median([r[k] for r in rows])) for k in KEYS}, model
+
+
+# The focal lengths (times the true fx/W) at which the probe evaluates the loss.
+FOCAL_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5)
+
+
+def clip_pairs(n_frames: int, seed: int, focal: float, shape: tuple[int, int], n_targets: int,
+               max_depth: float = 100.0) -> dict:
+    """Targets spread over the clip and their neighbours t - 1, t + 1, rendered directly at the
+    training ``shape`` with their true depth (the sky at ``max_depth``), true K (corrected
+    convention) and true target->support transforms (2, B, 4, 4)."""
+    import torch
+
+    from kbr.data.synthetic.video import video_clip, video_intrinsics
+
+    scene, poses = video_clip(n_frames, seed)
+    K = video_intrinsics(shape, focal)
+    h, w = shape
+    ts = np.linspace(1, n_frames - 2, n_targets).round().astype(int)
+
+    def render(t: int):
+        rgb, depth = scene.render(K, poses[t], h, w)
+        return torch.from_numpy(rgb).float().permute(2, 0, 1), torch.from_numpy(np.where(depth > 0, depth, max_depth)).float()
+
+    frames = {t: render(t) for t in sorted({int(t + o) for t in ts for o in (-1, 0, 1)})}
+    T = np.stack([[np.linalg.inv(poses[t + o]) @ poses[t] for t in ts] for o in (-1, 1)])
+    return {"target": torch.stack([frames[t][0] for t in ts]),
+            "supports": torch.stack([torch.stack([frames[t + o][0] for t in ts]) for o in (-1, 1)]),
+            "depth": torch.stack([frames[t][1] for t in ts])[:, None], "T": torch.from_numpy(T).float(),
+            "K": torch.from_numpy(K).float().expand(len(ts), 4, 4), "w": w}
+
+
+def training_loss(pairs: dict, depth, K, T, convention: str, loss_cfg) -> float:
+    """The training's photometric term (per-pixel minimum over both supports, automasking) for one
+    depth, K and pose: what the focal head's gradient descends."""
+    import torch
+
+    from kbr.geometry import warp_supports
+    from kbr.losses import reconstruction_loss
+
+    torch.manual_seed(0)   # automasking's tie-breaking noise
+    warped = warp_supports(pairs["supports"], depth[None], K, T, convention)
+    loss, _ = reconstruction_loss(pairs["target"], warped, pairs["supports"], loss_cfg.ssim_weight,
+                                  loss_cfg.use_min, loss_cfg.automask)
+    return float(loss)
+
+
+def focal_sweep(pairs: dict, depth, K, T, convention: str, loss_cfg, true_fx: float) -> list[dict]:
+    """The loss with K's focal lengths scaled so that fx/W = g x ``true_fx`` for g in FOCAL_GRID
+    (fy in proportion, the principal point kept)."""
+    out = []
+    for g in FOCAL_GRID:
+        Kg = K.clone()
+        scale = g * true_fx * pairs["w"] / K[:, 0, 0]
+        Kg[:, 0, 0], Kg[:, 1, 1] = K[:, 0, 0] * scale, K[:, 1, 1] * scale
+        out.append({"fx/W": g * true_fx, "loss": training_loss(pairs, depth, Kg, T, convention, loss_cfg)})
+    return out
+
+
+def probe(depth_net, pose_net, pairs: dict, min_depth: float, max_depth: float, loss_cfg, true_fx: float) -> dict:
+    """What a learned K can be at this state of the networks: the pose network against the true
+    motion (``benchmarks/learning.py``'s ``pose_errors``) and the training loss against the focal
+    length with the networks' own depth and pose. The K head descends that curve: its minimum,
+    ``pull_fx/W``, is where the focal is driven."""
+    import torch
+
+    from kbr.geometry import sigmoid_to_depth
+    from learning import pose_errors
+
+    depth_net.eval(), pose_net.eval()
+    with torch.no_grad():
+        depth = sigmoid_to_depth(depth_net(pairs["target"])[0], min_depth, max_depth)
+        n, b = pairs["supports"].shape[:2]
+        T, K = pose_net(pairs["target"].repeat(n, 1, 1, 1), pairs["supports"].flatten(0, 1))
+        T, K = T.unflatten(0, (n, b)), K[:b]    # the first pair's K for all, as in training
+        sweep = focal_sweep(pairs, depth, K, T, pose_net.convention, loss_cfg, true_fx)
+    pose = pose_errors(T.flatten(0, 1).double().numpy(), pairs["T"].flatten(0, 1).double().numpy())
+    return {"pose": pose, "loss_vs_focal": sweep, "pull_fx/W": min(sweep, key=lambda r: r["loss"])["fx/W"]}
+
+
+def true_sweep(pairs: dict, loss_cfg, true_fx: float) -> dict:
+    """The same curve with the true depth and pose (exact warp): its minimum is the true focal."""
+    sweep = focal_sweep(pairs, pairs["depth"], pairs["K"], pairs["T"], "corrected", loss_cfg, true_fx)
+    return {"loss_vs_focal": sweep, "pull_fx/W": min(sweep, key=lambda r: r["loss"])["fx/W"]}
 
 
 def curve(metrics_csv: Path) -> list[dict]:
@@ -107,7 +199,12 @@ def main(argv: list[str] | None = None) -> int:
                       "model.pose_net.hidden=16"]
     cfg = compose_config([*overrides, *args.overrides], run_dir)
     true = true_normalised(K, *args.shape)
-    before = initial_K(cfg)
+    pairs = clip_pairs(frames, args.seed, args.focal, tuple(cfg.data.dataset.shape), 4 if args.quick else 16,
+                       cfg.model.max_depth)
+    truth = true_sweep(pairs, cfg.loss, true["fx/W"])
+    before, model = initial_K(cfg)
+    probe_before = probe(model.depth_net, model.pose_net, pairs, cfg.model.min_depth, cfg.model.max_depth,
+                         cfg.loss, true["fx/W"])
     t1 = time.perf_counter()
     run(cfg)
     t_train = time.perf_counter() - t1
@@ -115,12 +212,17 @@ def main(argv: list[str] | None = None) -> int:
     after = {k: float(np.median([r[k] for r in rows])) for k in KEYS}
     import torch
 
+    from kbr.predict.model import load_model
+
     steps = int(torch.load(run_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["global_step"])
+    trained = load_model(run_dir / "checkpoints" / "last.ckpt")
+    probe_after = probe(trained.depth, trained.pose, pairs, trained.min_depth, trained.max_depth, cfg.loss, true["fx/W"])
     result = {
         "config": {"frames": frames, "shape": list(args.shape), "focal": args.focal, "epochs": epochs, "seed": args.seed,
                    "train_shape": list(cfg.data.dataset.shape), "overrides": args.overrides, "quick": args.quick},
         "steps": steps, "true": true, "before": before | errors(before, true), "after": after | errors(after, true),
         "curve": [c | errors(c, true) for c in curve(run_dir / "csv" / "version_0" / "metrics.csv")],
+        "probe": {"true_depth_and_pose": truth, "before": probe_before, "after": probe_after},
         "wall_s": {"render": t_render, "build": t_build, "train": t_train, "total": time.perf_counter() - t0},
     }
     if args.out:
@@ -133,6 +235,12 @@ def main(argv: list[str] | None = None) -> int:
               f"({100 * r['fy/H_rel_err']:.1f}% off)  cx/W {r['cx/W']:.4f}  cy/H {r['cy/H']:.4f}")
     for c in result["curve"]:
         print(f"  step {c['step']:>5}: fx/W {c['fx/W']:.4f} ({100 * c['fx/W_rel_err']:.1f}% off)  fy/H {c['fy/H']:.4f}")
+    print(f"loss against fx/W, lowest at: true depth and pose {truth['pull_fx/W']:.3f}; the networks' own depth "
+          f"and pose {probe_before['pull_fx/W']:.3f} before, {probe_after['pull_fx/W']:.3f} after training")
+    for name, pr in (("before", probe_before), ("after", probe_after)):
+        q = pr["pose"]
+        print(f"pose net {name:<6}: translation direction cosine {q['t_dir_cos']:+.3f}, yaw correlation "
+              f"{q['yaw_corr']:+.3f}, rotation error {q['rot_err_deg']:.2f} deg (true {q['rot_true_deg']:.2f})")
     w = result["wall_s"]
     print(f"{steps} steps; wall {w['total']:.0f} s (render {w['render']:.0f}, build {w['build']:.0f}, train {w['train']:.0f})")
     return 0

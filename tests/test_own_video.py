@@ -201,3 +201,52 @@ def test_benchmark_quick(tmp_path):
     assert res["steps"] == 2 and res["curve"] and res["curve"][-1]["step"] == 2
     for name in ("before", "after"):
         assert 0 <= res[name]["fx/W_rel_err"] < 1 and math.isfinite(res[name]["fy/H"])
+    # The probe: with the true depth and pose the training loss is lowest at the true focal (an exact
+    # warp), and the networks' pose is scored against the clip's true motion.
+    assert res["probe"]["true_depth_and_pose"]["pull_fx/W"] == pytest.approx(1.0)
+    for name in ("before", "after"):
+        pr = res["probe"][name]
+        assert len(pr["loss_vs_focal"]) == len(own_video_K.FOCAL_GRID) and pr["pose"]["pairs"] == 8
+        assert all(math.isfinite(r["loss"]) for r in pr["loss_vs_focal"]) and -1 <= pr["pose"]["t_dir_cos"] <= 1
+
+
+def test_the_training_loss_descends_to_the_true_focal():
+    """Given the true depth and pose of a rendered clip, the photometric term of training (minimum over
+    two supports, automasking) pulls the focal-length head's softplus output from where an untrained
+    head starts (about 0.7) to the renderer's focal: K receives the loss's gradient through the warp,
+    in pixels of the input size, and its minimum is the true one (the tests above check the plumbing,
+    this the signal the plumbing carries)."""
+    from kbr.data.synthetic.video import video_clip, video_intrinsics
+    from kbr.geometry import intrinsics_from_normalised, warp_supports
+    from kbr.losses import reconstruction_loss
+
+    h, w, focal = 48, 80, 1.0
+    scene, poses = video_clip(40, seed=3)
+    K = video_intrinsics((h, w), focal)
+    ts, frames = (8, 20, 32), {}
+    for t in sorted({t + o for t in ts for o in (-1, 0, 1)}):
+        rgb, depth = scene.render(K, poses[t], h, w)
+        frames[t] = torch.from_numpy(rgb).float().permute(2, 0, 1), torch.from_numpy(np.where(depth > 0, depth, 100.0)).float()
+    target = torch.stack([frames[t][0] for t in ts])
+    supports = torch.stack([torch.stack([frames[t + o][0] for t in ts]) for o in (-1, 1)])
+    depth = torch.stack([frames[t][1] for t in ts])[None, :, None]
+    T = torch.from_numpy(np.stack([[np.linalg.inv(poses[t + o]) @ poses[t] for t in ts] for o in (-1, 1)])).float()
+    centre = torch.tensor([[0.5, 0.5]]).expand(len(ts), 2)
+
+    def loss_at(raw: torch.Tensor) -> torch.Tensor:
+        f = torch.nn.functional.softplus(raw).expand(len(ts), 2)
+        warped = warp_supports(supports, depth, intrinsics_from_normalised(f, centre, h, w, "corrected"), T, "corrected")
+        torch.manual_seed(0)
+        return reconstruction_loss(target, warped, supports)[0]
+
+    raw = torch.full((1, 2), 0.0, requires_grad=True)          # softplus(0) = 0.693
+    opt = torch.optim.Adam([raw], lr=0.05)
+    for _ in range(60):
+        opt.zero_grad()
+        loss = loss_at(raw)
+        loss.backward()
+        opt.step()
+    fx_w, fy_h = torch.nn.functional.softplus(raw.detach())[0]
+    assert float(fx_w) == pytest.approx(focal, rel=0.03)
+    assert float(fy_h) == pytest.approx(focal * w / h, rel=0.03)
+    assert float(loss_at(raw.detach())) < 0.5 * float(loss_at(torch.zeros(1, 2)))
