@@ -69,28 +69,12 @@ FOCAL_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5)
 
 def clip_pairs(n_frames: int, seed: int, focal: float, shape: tuple[int, int], n_targets: int,
                max_depth: float = 100.0) -> dict:
-    """Targets spread over the clip and their neighbours t - 1, t + 1, rendered directly at the
-    training ``shape`` with their true depth (the sky at ``max_depth``), true K (corrected
-    convention) and true target->support transforms (2, B, 4, 4)."""
-    import torch
+    """``n_targets`` triplets spread over the clip, rendered at the training ``shape`` with their
+    ground truth (``kbr.data.synthetic.video.clip_triplets``), and the width."""
+    from kbr.data.synthetic.video import clip_triplets
 
-    from kbr.data.synthetic.video import video_clip, video_intrinsics
-
-    scene, poses = video_clip(n_frames, seed)
-    K = video_intrinsics(shape, focal)
-    h, w = shape
     ts = np.linspace(1, n_frames - 2, n_targets).round().astype(int)
-
-    def render(t: int):
-        rgb, depth = scene.render(K, poses[t], h, w)
-        return torch.from_numpy(rgb).float().permute(2, 0, 1), torch.from_numpy(np.where(depth > 0, depth, max_depth)).float()
-
-    frames = {t: render(t) for t in sorted({int(t + o) for t in ts for o in (-1, 0, 1)})}
-    T = np.stack([[np.linalg.inv(poses[t + o]) @ poses[t] for t in ts] for o in (-1, 1)])
-    return {"target": torch.stack([frames[t][0] for t in ts]),
-            "supports": torch.stack([torch.stack([frames[t + o][0] for t in ts]) for o in (-1, 1)]),
-            "depth": torch.stack([frames[t][1] for t in ts])[:, None], "T": torch.from_numpy(T).float(),
-            "K": torch.from_numpy(K).float().expand(len(ts), 4, 4), "w": w}
+    return clip_triplets(n_frames, seed, shape, focal, ts, max_depth) | {"w": shape[1]}
 
 
 def training_loss(pairs: dict, depth, K, T, convention: str, loss_cfg) -> float:
@@ -108,16 +92,16 @@ def training_loss(pairs: dict, depth, K, T, convention: str, loss_cfg) -> float:
     return float(loss)
 
 
-def focal_sweep(pairs: dict, depth, K, T, convention: str, loss_cfg, true_fx: float) -> list[dict]:
+def focal_sweep(pairs: dict, depth, K, T, convention: str, loss_cfg, true_fx: float) -> dict:
     """The loss with K's focal lengths scaled so that fx/W = g x ``true_fx`` for g in FOCAL_GRID
-    (fy in proportion, the principal point kept)."""
+    (fy in proportion, the principal point kept), and the fx/W where it is lowest."""
     out = []
     for g in FOCAL_GRID:
         Kg = K.clone()
         scale = g * true_fx * pairs["w"] / K[:, 0, 0]
         Kg[:, 0, 0], Kg[:, 1, 1] = K[:, 0, 0] * scale, K[:, 1, 1] * scale
         out.append({"fx/W": g * true_fx, "loss": training_loss(pairs, depth, Kg, T, convention, loss_cfg)})
-    return out
+    return {"loss_vs_focal": out, "pull_fx/W": min(out, key=lambda r: r["loss"])["fx/W"]}
 
 
 def probe(depth_net, pose_net, pairs: dict, min_depth: float, max_depth: float, loss_cfg, true_fx: float) -> dict:
@@ -138,13 +122,12 @@ def probe(depth_net, pose_net, pairs: dict, min_depth: float, max_depth: float, 
         T, K = T.unflatten(0, (n, b)), K[:b]    # the first pair's K for all, as in training
         sweep = focal_sweep(pairs, depth, K, T, pose_net.convention, loss_cfg, true_fx)
     pose = pose_errors(T.flatten(0, 1).double().numpy(), pairs["T"].flatten(0, 1).double().numpy())
-    return {"pose": pose, "loss_vs_focal": sweep, "pull_fx/W": min(sweep, key=lambda r: r["loss"])["fx/W"]}
+    return {"pose": pose} | sweep
 
 
 def true_sweep(pairs: dict, loss_cfg, true_fx: float) -> dict:
     """The same curve with the true depth and pose (exact warp): its minimum is the true focal."""
-    sweep = focal_sweep(pairs, pairs["depth"], pairs["K"], pairs["T"], "corrected", loss_cfg, true_fx)
-    return {"loss_vs_focal": sweep, "pull_fx/W": min(sweep, key=lambda r: r["loss"])["fx/W"]}
+    return focal_sweep(pairs, pairs["depth"], pairs["K"], pairs["T"], "corrected", loss_cfg, true_fx)
 
 
 def curve(metrics_csv: Path) -> list[dict]:

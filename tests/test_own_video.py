@@ -216,21 +216,14 @@ def test_the_training_loss_descends_to_the_true_focal():
     head starts (about 0.7) to the renderer's focal: K receives the loss's gradient through the warp,
     in pixels of the input size, and its minimum is the true one (the tests above check the plumbing,
     this the signal the plumbing carries)."""
-    from kbr.data.synthetic.video import video_clip, video_intrinsics
+    from kbr.data.synthetic.video import clip_triplets
     from kbr.geometry import intrinsics_from_normalised, warp_supports
     from kbr.losses import reconstruction_loss
 
     h, w, focal = 48, 80, 1.0
-    scene, poses = video_clip(40, seed=3)
-    K = video_intrinsics((h, w), focal)
-    ts, frames = (8, 20, 32), {}
-    for t in sorted({t + o for t in ts for o in (-1, 0, 1)}):
-        rgb, depth = scene.render(K, poses[t], h, w)
-        frames[t] = torch.from_numpy(rgb).float().permute(2, 0, 1), torch.from_numpy(np.where(depth > 0, depth, 100.0)).float()
-    target = torch.stack([frames[t][0] for t in ts])
-    supports = torch.stack([torch.stack([frames[t + o][0] for t in ts]) for o in (-1, 1)])
-    depth = torch.stack([frames[t][1] for t in ts])[None, :, None]
-    T = torch.from_numpy(np.stack([[np.linalg.inv(poses[t + o]) @ poses[t] for t in ts] for o in (-1, 1)])).float()
+    ts = (8, 20, 32)
+    clip = clip_triplets(40, 3, (h, w), focal, ts)
+    target, supports, depth, T = clip["target"], clip["supports"], clip["depth"][None], clip["T"]
     centre = torch.tensor([[0.5, 0.5]]).expand(len(ts), 2)
 
     def loss_at(raw: torch.Tensor) -> torch.Tensor:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from kbr.data.synthetic.scene import random_scene
 from kbr.data.synthetic.trajectory import random_trajectory
@@ -28,6 +29,28 @@ def video_intrinsics(shape: tuple[int, int], focal: float) -> np.ndarray:
     K[0, 0] = K[1, 1] = focal * w
     K[0, 2], K[1, 2] = (w - 1) / 2, (h - 1) / 2
     return K
+
+
+def clip_triplets(n_frames: int, seed: int, shape: tuple[int, int], focal: float, targets,
+                  sky_depth: float = 100.0) -> dict[str, torch.Tensor]:
+    """Frames ``targets`` of ``render_video``'s clip and their neighbours t - 1, t + 1, rendered at
+    ``shape`` (no video coding) with the ground truth: ``target`` (B, 3, H, W), ``supports`` (2, B, 3,
+    H, W), true ``depth`` (B, 1, H, W) with the sky at ``sky_depth``, ``K`` (B, 4, 4; corrected
+    convention) and target->support ``T`` (2, B, 4, 4)."""
+    scene, poses = video_clip(n_frames, seed)
+    K = video_intrinsics(shape, focal)
+    h, w = shape
+    ts = [int(t) for t in targets]
+    frames = {}
+    for t in sorted({t + o for t in ts for o in (-1, 0, 1)}):
+        rgb, depth = scene.render(K, poses[t], h, w)
+        frames[t] = (torch.from_numpy(rgb).float().permute(2, 0, 1),
+                     torch.from_numpy(np.where(depth > 0, depth, sky_depth)).float())
+    T = np.stack([[np.linalg.inv(poses[t + o]) @ poses[t] for t in ts] for o in (-1, 1)])
+    return {"target": torch.stack([frames[t][0] for t in ts]),
+            "supports": torch.stack([torch.stack([frames[t + o][0] for t in ts]) for o in (-1, 1)]),
+            "depth": torch.stack([frames[t][1] for t in ts])[:, None], "T": torch.from_numpy(T).float(),
+            "K": torch.from_numpy(K).float().expand(len(ts), 4, 4)}
 
 
 def render_video(path: str | Path, n_frames: int = 40, shape: tuple[int, int] = (96, 160), focal: float = 0.8,
