@@ -47,7 +47,7 @@ def errors(est: dict[str, float], true: dict[str, float]) -> dict[str, float]:
     return out
 
 
-def initial_K(cfg):
+def initial_K(cfg) -> tuple[dict[str, float], object]:
     """The learned K of the run's own initial networks (kbr.train.run's seeding and build order),
     and those networks (a KBRModule)."""
     import lightning as L
@@ -70,11 +70,11 @@ FOCAL_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5)
 def clip_pairs(n_frames: int, seed: int, focal: float, shape: tuple[int, int], n_targets: int,
                max_depth: float = 100.0) -> dict:
     """``n_targets`` triplets spread over the clip, rendered at the training ``shape`` with their
-    ground truth (``kbr.data.synthetic.video.clip_triplets``), and the width."""
+    ground truth (``kbr.data.synthetic.video.clip_triplets``)."""
     from kbr.data.synthetic.video import clip_triplets
 
     ts = np.linspace(1, n_frames - 2, n_targets).round().astype(int)
-    return clip_triplets(n_frames, seed, shape, focal, ts, max_depth) | {"w": shape[1]}
+    return clip_triplets(n_frames, seed, shape, focal, ts, max_depth)
 
 
 def training_loss(pairs: dict, depth, K, T, convention: str, loss_cfg) -> float:
@@ -98,7 +98,7 @@ def focal_sweep(pairs: dict, depth, K, T, convention: str, loss_cfg, true_fx: fl
     out = []
     for g in FOCAL_GRID:
         Kg = K.clone()
-        scale = g * true_fx * pairs["w"] / K[:, 0, 0]
+        scale = g * true_fx * pairs["target"].shape[-1] / K[:, 0, 0]
         Kg[:, 0, 0], Kg[:, 1, 1] = K[:, 0, 0] * scale, K[:, 1, 1] * scale
         out.append({"fx/W": g * true_fx, "loss": training_loss(pairs, depth, Kg, T, convention, loss_cfg)})
     return {"loss_vs_focal": out, "pull_fx/W": min(out, key=lambda r: r["loss"])["fx/W"]}
@@ -223,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, pr in (("before", probe_before), ("after", probe_after)):
         q = pr["pose"]
         print(f"pose net {name:<6}: translation direction cosine {q['t_dir_cos']:+.3f}, yaw correlation "
-              f"{q['yaw_corr']:+.3f}, rotation error {q['rot_err_deg']:.2f} deg (true {q['rot_true_deg']:.2f})")
+              f"{q['yaw_corr']:+.3f}, rotation {q['rot_pred_deg']:.2f} deg predicted, {q['rot_true_deg']:.2f} true "
+              f"(error {q['rot_err_deg']:.2f})")
     w = result["wall_s"]
     print(f"{steps} steps; wall {w['total']:.0f} s (render {w['render']:.0f}, build {w['build']:.0f}, train {w['train']:.0f})")
     return 0
