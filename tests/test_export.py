@@ -121,6 +121,24 @@ def test_pose_export_on_a_pair(ckpt, model, exported, tmp_path):
         OnnxPose(tmp_path / "pose.onnx")(target.numpy(), support[..., :80].numpy())
 
 
+def test_the_demos_flow_pose_network_exports_at_any_size(tmp_path):
+    """The CPU demo's pose network (the fixed flow stem under a grid head) in both formats, checked at two
+    sizes and a batch of 2: the stem's per-level scale and the grid pooling follow the run-time size."""
+    from kbr.nets import DepthNet, PoseNet
+    from test_checkpoints import ENC, perturb, save_kbr_checkpoint
+
+    torch.manual_seed(0)
+    dcfg = {"encoder": ENC, "pretrained": False, "num_scales": 4, "decoder_channels": [8, 16, 32, 64, 128]}
+    pcfg = {"encoder": "flow_pyramid", "pretrained": False, "learn_K": True, "hidden": 8, "head": "grid",
+            "grid": [8, 8], "head_width": 32, "convention": "corrected"}
+    depth, pose = DepthNet(**dcfg).eval(), PoseNet(**pcfg).eval()
+    perturb(depth, pose, seed=1)
+    ckpt = save_kbr_checkpoint(tmp_path / "flow.ckpt", depth, pose, dcfg, pcfg)
+    for fmt in ("onnx", "torchscript"):
+        report = export_checkpoint(ckpt, fmt, tmp_path / f"pose.{fmt}", sizes=SMALL, pose=True)
+        assert report.passed and len(report.checks) == 3, report
+
+
 def test_official_checkpoint_at_the_real_sizes(tmp_path, capsys):
     """An official-format checkpoint exports as ours does; the default check runs the three real sizes."""
     depth, pose = official_nets(seed=7)

@@ -69,7 +69,7 @@ class DepthNet(nn.Module):
     H and W must be multiples of 32 (the encoder's output stride).
     """
 
-    def __init__(self, encoder: str = "convnext_base", pretrained: bool = True, num_scales: int = 4,
+    def __init__(self, encoder: str = "convnext_base", pretrained: bool | str = True, num_scales: int = 4,
                  decoder_channels: tuple[int, ...] = (16, 32, 64, 128, 256)):
         super().__init__()
         self.encoder = create_encoder(encoder, pretrained=pretrained)

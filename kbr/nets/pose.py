@@ -10,6 +10,7 @@ import torch
 from torch import Tensor, nn
 
 from kbr.geometry import intrinsics_from_normalised, pose_vector_to_matrix
+from kbr.nets.flow import GridMean
 from kbr.nets.registry import IMAGENET_MEAN, IMAGENET_STD, create_encoder
 
 
@@ -25,28 +26,51 @@ def regression_head(ch: int, out: int, act: nn.Module | None = None) -> nn.Seque
     return nn.Sequential(*layers)
 
 
+def grid_head(ch: int, out: int, grid: tuple[int, int], width: int, act: nn.Module | None = None) -> nn.Sequential:
+    """The features averaged onto a fixed grid, flattened, and an MLP: where in the image a motion
+    appears is kept (a global average cannot tell expansion from contraction)."""
+    layers = [GridMean(tuple(grid)), nn.Flatten(), nn.Linear(ch * grid[0] * grid[1], width),
+              nn.ReLU(inplace=True), nn.Linear(width, out)]
+    if act is not None:
+        layers.append(act)
+    return nn.Sequential(*layers)
+
+
 class PoseNet(nn.Module):
     """(target, support) images in [0, 1] -> transform target->support (B, 4, 4) and, when
     ``learn_K``, intrinsics (B, 4, 4) for the input's pixel grid.
+
+    ``head="pool"`` is the official network (3x3 convolutions, global average); ``head="grid"``
+    averages the squeezed features onto ``grid`` cells and regresses with an MLP of ``head_width``
+    (the CPU demo, with the ``flow_pyramid`` stem of ``kbr.nets.flow``).
 
     Focal lengths use a softplus and the principal point a sigmoid, both as fractions of the image
     width/height and scaled to pixels (``convention``, see ``kbr.geometry``), so the same prediction
     is valid at any input size.
     """
 
-    def __init__(self, encoder: str = "convnext_tiny", pretrained: bool = True, learn_K: bool = False,
-                 out_scale: float = 0.01, hidden: int = 256, convention: str = "official"):
+    def __init__(self, encoder: str = "convnext_tiny", pretrained: bool | str = True, learn_K: bool = False,
+                 out_scale: float = 0.01, hidden: int = 256, convention: str = "official",
+                 head: str = "pool", grid: tuple[int, int] = (8, 8), head_width: int = 256):
         super().__init__()
+        if head not in ("pool", "grid"):
+            raise ValueError(f"model.pose_net.head must be 'pool' (official) or 'grid', got '{head}'")
         self.encoder = create_encoder(encoder, pretrained=pretrained, in_chans=6)
         ch = self.encoder.feature_info.channels()[-1]
         self.squeeze = conv_relu(ch, hidden, 1)
+        if head == "pool":
+            def make(out: int, act: nn.Module | None = None) -> nn.Sequential:
+                return regression_head(hidden, out, act)
+        else:
+            def make(out: int, act: nn.Module | None = None) -> nn.Sequential:
+                return grid_head(hidden, out, tuple(grid), head_width, act)
         # 12 outputs, of which the first 6 are used: the official network predicts a pose "per input
         # image" (an SfM-Learner legacy) and keeps the first; kept so its checkpoints load strictly.
-        self.decoders = nn.ModuleDict({"pose": regression_head(hidden, 12)})
+        self.decoders = nn.ModuleDict({"pose": make(12)})
         self.learn_K = learn_K
         if learn_K:
-            self.decoders["focal"] = regression_head(hidden, 2, nn.Softplus())
-            self.decoders["offset"] = regression_head(hidden, 2, nn.Sigmoid())
+            self.decoders["focal"] = make(2, nn.Softplus())
+            self.decoders["offset"] = make(2, nn.Sigmoid())
         self.out_scale, self.convention = out_scale, convention
         mean, std = torch.tensor(IMAGENET_MEAN * 2), torch.tensor(IMAGENET_STD * 2)
         self.register_buffer("mean", mean.view(1, 6, 1, 1), persistent=False)
