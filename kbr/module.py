@@ -194,7 +194,11 @@ class KBRModule(L.LightningModule):
         self.log("train/loss", loss, prog_bar=True, batch_size=bs)
         self.log_dict({f"train/{k}": v for k, v in out.items() if k.startswith("loss/") or k == "automask"},
                       batch_size=bs)
+        # All redraws (a support past a sequence's end is routine, as in the official loaders), and those
+        # for a damaged file or chunk, which the loader also names once each.
         self.log("train/redraws", batch["redraws"].float().sum(), reduce_fx="sum", batch_size=bs)
+        if "redraws_damaged" in batch:
+            self.log("train/redraws_damaged", batch["redraws_damaged"].float().sum(), reduce_fx="sum", batch_size=bs)
         h, w = batch["imgs"].shape[-2:]
         if not self.learn_K:   # the fixed K it trains with, normalised (kbr-report draws it beside the learned ones)
             Kd = batch["K"]

@@ -26,7 +26,19 @@ cv2.setNumThreads(0)  # workers already parallelise; OpenCV threads would oversu
 
 
 class FrameError(RuntimeError):
-    """A single frame could not be used (missing, in a gap, unreadable): the sample is redrawn."""
+    """A single frame could not be used (unreadable, damaged, inconsistent): the sample is redrawn.
+
+    ``source`` names the file or shard chunk at fault: the loader warns once per source, so that
+    a damaged chunk is named however many of its frames are drawn."""
+
+    def __init__(self, message: str, source: str | None = None):
+        super().__init__(message)
+        self.source = source
+
+
+class MissingSupport(FrameError):
+    """The support frame ``k`` away does not exist (past a sequence's end, in a gap): routine, as in the
+    official loaders; counted in ``train/redraws``, never warned about."""
 
 
 REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
@@ -41,7 +53,7 @@ def read_image(path: str | Path, reduce: int = 1) -> np.ndarray:
     """
     img = cv2.imread(str(path), REDUCED_FLAGS[reduce])
     if img is None:
-        raise FrameError(f"unreadable or missing image '{path}'")
+        raise FrameError(f"unreadable or missing image '{path}'", source=str(path))
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -90,6 +102,8 @@ class VideoDataset(Dataset):
         self.ar_aug: AspectRatioAug | None = None   # set by the datamodule; applies the sampler's draws
         self.items: list[tuple[str, str]] = []
         self.n_redraws = 0
+        self.n_damaged = 0                 # redraws for a damaged frame (not a routine missing support)
+        self._warned_sources: set[str] = set()
         self._native: dict[str, tuple[int, int]] = {}
         self._by_group: dict | None = None
         self._first_stem: dict[str, str] | None = None
@@ -165,7 +179,7 @@ class VideoDataset(Dataset):
         width = len(stem)
         s = f"{int(stem) + offset:0{width}d}"
         if int(stem) + offset < 0 or not self.has_frame(seq, s):
-            raise FrameError(f"support frame {seq}/{s} (offset {offset:+d}) does not exist")
+            raise MissingSupport(f"support frame {seq}/{s} (offset {offset:+d}) does not exist")
         return s
 
     # --- items -------------------------------------------------------------------------------
@@ -275,6 +289,15 @@ class VideoDataset(Dataset):
         same = self._by_group[self.group(i)]
         return int(same[rng.integers(len(same))])
 
+    def _warn_damage(self, e: FrameError) -> None:
+        """One warning per damaged file or chunk in this worker, naming it."""
+        source = e.source or str(e)
+        if source in self._warned_sources:
+            return
+        self._warned_sources.add(source)
+        log.warning("%s: %s; redrawing the sample (further faults of '%s' are counted in "
+                    "train/redraws_damaged without a warning)", self.name, e, source)
+
     def __getitem__(self, key) -> dict:
         """``key`` is an index, or ``(index, seed, ar_params)`` from ``GroupedBatchSampler``: the
         item's randomness (supports, flip, jitter, redraws) then comes from its own seed, not from
@@ -283,19 +306,21 @@ class VideoDataset(Dataset):
         if seed is None:   # plain indexing: drawn from torch's RNG, which Lightning seeds per worker
             seed = int(torch.randint(0, 2 ** 31 - 1, (1,)).item())
         rng = np.random.default_rng(seed)
-        errors, requested = [], i
+        errors, requested, damaged = [], i, 0
         for attempt in range(self.max_retries + 1):
             try:
                 sample = self.load(i, rng, ar)
                 # "index" is the item loaded, "requested" the one the sampler drew (they differ after a redraw).
                 sample["redraws"], sample["requested"] = attempt, requested
+                sample["redraws_damaged"] = damaged
                 return sample
             except FrameError as e:
                 errors.append(str(e))
                 self.n_redraws += 1
-                if self.n_redraws == 1 or self.n_redraws % 500 == 0:
-                    log.warning("%s: %s; redrawing the sample (%d redraws so far in this worker)",
-                                self.name, e, self.n_redraws)
+                if not isinstance(e, MissingSupport):
+                    damaged += 1
+                    self.n_damaged += 1
+                    self._warn_damage(e)
                 i = self._redraw(i, rng)
         raise RuntimeError(f"{self.name}: {self.max_retries + 1} consecutive samples failed to load; "
                            f"last errors: {errors[-3:]}")

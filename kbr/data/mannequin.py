@@ -83,7 +83,7 @@ class MannequinDataset(VideoDataset):
         try:
             calib = self.calibration(seq)
         except (ValueError, FileNotFoundError) as e:   # one bad sequence: logged, sample redrawn
-            raise FrameError(str(e)) from e
+            raise FrameError(str(e), source=str(self.root / self.mode / seq / "calibration.txt")) from e
         if stem not in calib:
             raise FrameError(f"frame {seq}/{stem} has no entry in its calibration.txt")
         return calib[stem]["K"]

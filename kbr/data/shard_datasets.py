@@ -48,7 +48,7 @@ class MannequinShardDataset(ShardHooks, MannequinDataset):
         raises one (a calibration file it could not parse, a frame without an entry): redrawn alike."""
         q = self.frames.seq_id.get(self.shard_seq(seq))
         if q is not None and str(self._calib_error[q]):
-            raise FrameError(str(self._calib_error[q]))
+            raise FrameError(str(self._calib_error[q]), source=f"{self.shard_seq(seq)}/calibration.txt")
         g = self.frames.lookup(self.shard_seq(seq), stem)
         if g < 0 or not np.isfinite(self._frame_K[g]).all():
             raise FrameError(f"frame {seq}/{stem} has no entry in its calibration.txt")

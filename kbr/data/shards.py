@@ -122,7 +122,8 @@ class ShardFrames:
         reader = BinaryReader(str(self.folder), item_loader=loader)
         cfg = reader._try_load_config()
         if cfg is None or len(cfg.intervals) != len(self.chunk_files):
-            raise FrameError(f"shard folder '{self.location}': index.json does not match {INDEX_NAME}")
+            raise FrameError(f"shard folder '{self.location}': index.json does not match {INDEX_NAME}",
+                             source=f"{self.location}/index.json")
         reader.enable_mmap_for_chunks(set(range(len(self.chunk_files))))
         loader.set_posix_fast(True, keep=self.MAPPED_CHUNKS, willneed=False)
         self._reader, self._pid, self._chunked_index = reader, os.getpid(), ChunkedIndex
@@ -132,7 +133,7 @@ class ShardFrames:
         are spent."""
         g = self.lookup(seq, stem)
         if g < 0:
-            raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.location}'")
+            raise FrameError(f"frame {seq}/{stem} is not in the shards '{self.location}'", source=f"{self.location}: {seq}")
         c = self.chunk_of(g)
         for attempt in range(self.retries):
             try:
@@ -154,27 +155,29 @@ class ShardFrames:
             try:
                 path = self.cache.chunk(name, size)
             except Exception as e:   # fsspec raises its backends' own errors
-                raise FrameError(f"cannot fetch chunk '{where}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None
+                raise FrameError(f"cannot fetch chunk '{where}' (frame {seq}/{stem}): {type(e).__name__}: {e}",
+                                 source=where) from None
         else:
             path = self.folder / name
         # Checked here, not left to litdata: it polls a missing or short chunk for 2 s, then raises.
         try:
             got = os.stat(path).st_size
         except OSError:
-            raise FrameError(f"missing chunk '{where}' (frame {seq}/{stem})") from None
+            raise FrameError(f"missing chunk '{where}' (frame {seq}/{stem})", source=where) from None
         if got < size:
-            raise FrameError(f"truncated chunk '{where}': {got} of {size} bytes (frame {seq}/{stem})")
+            raise FrameError(f"truncated chunk '{where}': {got} of {size} bytes (frame {seq}/{stem})", source=where)
         if self._pid != os.getpid():
             self._open()
         try:
             item = self._reader.read(self._chunked_index(index=g, chunk_index=c))
             key, data = item["key"], np.frombuffer(item["data"], np.uint8)
         except Exception as e:   # ChunkWaitTimeoutError (a FileNotFoundError), header RuntimeError, struct.error
-            raise FrameError(f"unreadable chunk '{where}' (frame {seq}/{stem}): {type(e).__name__}: {e}") from None
+            raise FrameError(f"unreadable chunk '{where}' (frame {seq}/{stem}): {type(e).__name__}: {e}",
+                             source=where) from None
         if key != f"{seq}/{stem}":
-            raise FrameError(f"chunk '{where}' holds '{key}' where {seq}/{stem} belongs")
+            raise FrameError(f"chunk '{where}' holds '{key}' where {seq}/{stem} belongs", source=where)
         if zlib.crc32(data) != int(self.crc[g]):
-            raise FrameError(f"CRC mismatch for frame {seq}/{stem} in chunk '{where}'")
+            raise FrameError(f"CRC mismatch for frame {seq}/{stem} in chunk '{where}'", source=where)
         return data
 
 
