@@ -73,6 +73,11 @@ class PeriodicEval(L.Callback):
         self.paths = OmegaConf.to_container(paths, resolve=True) if OmegaConf.is_config(paths) else dict(paths or {})
         self.at_start, self.batch_size, self.metrics = bool(at_start), int(batch_size), tuple(metrics)
         self._sources: list[tuple[str, Evaluator]] | None = None   # built at the first evaluation
+        # {dataset: {align: metrics}} of the evaluation at step 0 (the networks before training), for the
+        # line the job prints beside its final test metrics; None on a resumed run.
+        self.start_results: dict[str, dict[str, dict[str, float]]] | None = None
+        self.last_results: dict[str, dict[str, dict[str, float]]] = {}   # the latest evaluation, as above
+        self.last_step = -1
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.at_start and trainer.global_step == 0:   # a resumed run has its curve's start already
@@ -102,6 +107,11 @@ class PeriodicEval(L.Callback):
                         self._sources.remove((name, run))
                         continue
                     logged.update({f"zero_shot/{name}/{a}/{k}": v for a, ms in results.items() for k, v in ms.items()})
+                    if trainer.global_step == 0:
+                        self.start_results = {**(self.start_results or {}), name: results}
+                    if self.last_step != trainer.global_step:
+                        self.last_results, self.last_step = {}, trainer.global_step
+                    self.last_results[name] = results
             finally:
                 net.train(was_training)
         if logged:

@@ -227,9 +227,15 @@ def make_wandb_logger(save_dir: str | Path = ".", project: str = "kbr", group: s
         kwargs.pop("offline")
         mode = "offline" if mode != "disabled" else mode
     kwargs.setdefault("resume", "allow")
-    return WandbLogger(name=name, save_dir=str(save_dir), id=id, project=project, entity=entity,
-                       group=run_group(group, sweep_dir, run_mode), job_type=job_type,
-                       tags=make_tags(tags, config_for_tags), mode=mode, **kwargs)
+    logger = WandbLogger(name=name, save_dir=str(save_dir), id=id, project=project, entity=entity,
+                         group=run_group(group, sweep_dir, run_mode), job_type=job_type,
+                         tags=make_tags(tags, config_for_tags), mode=mode, **kwargs)
+    # Lightning always passes wandb.init an `anonymous` setting (None unless asked for), which this W&B
+    # version warns has no effect: pass it only when it was asked for.
+    init = getattr(logger, "_wandb_init", None)
+    if isinstance(init, dict) and init.get("anonymous") is None:
+        init.pop("anonymous", None)
+    return logger
 
 
 def finish_run(logger: Any = None, exit_code: int | None = None) -> None:

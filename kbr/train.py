@@ -40,6 +40,9 @@ def run(cfg: DictConfig) -> dict:
 
     from kbr.tracking import finish_run
 
+    from kbr.console import quiet_console
+
+    quiet_console()
     L.seed_everything(cfg.seed, workers=True)
     use_allocated_cpus()
     if cfg.get("keep_freed_memory", True):
@@ -182,6 +185,9 @@ def fit_and_evaluate(cfg: DictConfig, model, datamodule, logger, out_dir: Path, 
             path = write_results(metrics, out_dir / "results" / f"{datamodule.name}_last_{align}.yaml")
             log.info("wrote %s", path)
         print(format_results(results, datamodule.name))
+        before = untrained_line(callbacks, datamodule.name, trainer.global_step)
+        if before:
+            print(before)
         write_test_panel(model.depth_net, datamodule.test_items(), out_dir / "viz" / "test_frames.png",
                          n_pixels=int(ev.get("n_pixels", 384 * 640)), device=device)
         if logger and hasattr(logger, "log_metrics"):
@@ -245,6 +251,26 @@ def evaluate_zero_shot(cfg: DictConfig, out_dir: Path, datasets: list[str], alig
         except Exception as e:  # noqa: BLE001 - logged with its message, the run stays valid
             log.error("zero-shot evaluation on %s skipped: %s", name, e)
     return written
+
+
+def untrained_line(callbacks: list, name: str, step: int) -> str | None:
+    """What the final AbsRel means: the learning curve's (``PeriodicEval``) last evaluation, of the final
+    weights, against its first, of the same networks before training, on the same test images (the
+    demo; nothing on a resumed run, whose curve started earlier)."""
+    from kbr.periodic_eval import PeriodicEval
+
+    for cb in callbacks:
+        if not isinstance(cb, PeriodicEval) or cb.last_step != step:
+            continue
+        start, last = (cb.start_results or {}).get(name), cb.last_results.get(name)
+        if not start or not last:
+            continue
+        parts = [f"{a} {last[a]['AbsRel']:.1f} against {start[a]['AbsRel']:.1f} ({last[a]['AbsRel'] / start[a]['AbsRel']:.2f}x)"
+                 for a in last if a in start and "AbsRel" in last[a]]
+        if parts:
+            return (f"AbsRel after training against the same networks before it (step 0), on the learning curve's "
+                    f"test images (the first {cb.n_images} at most): {'; '.join(parts)}. Lower is better; 1.00x: nothing learned.")
+    return None
 
 
 def format_results(results: dict, name: str) -> str:

@@ -170,7 +170,8 @@ def network_input_shape(h: int, w: int, n_pixels: int) -> tuple[int, int]:
 def network_input(image: np.ndarray, n_pixels: int) -> torch.Tensor:
     """An RGB uint8 image (h, w, 3) as a network input (3, H, W) in [0, 1] at ``network_input_shape``."""
     x, _, _ = resize_image(image, network_input_shape(*image.shape[:2], n_pixels))
-    return torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1).float().div(255)
+    # PIL hands back a read-only array: torch warns on those, so copy only then.
+    return torch.from_numpy(np.require(x, requirements=("C", "W"))).permute(2, 0, 1).float().div(255)
 
 
 @torch.no_grad()
