@@ -47,7 +47,8 @@ class KBRModule(L.LightningModule):
                  use_min: bool = True, automask: bool = True, mask_out_of_view: bool = False,
                  lr: float = 1e-4, weight_decay: float = 1e-3,
                  scheduler: dict | None = None, log_images_every_n_steps: int = 200,
-                 viz_dir: str | None = None, channels_last: bool = False, convention: str = "official"):
+                 viz_dir: str | None = None, channels_last: bool = False, convention: str = "official",
+                 K_frozen_steps: int = 0):
         super().__init__()
         self.save_hyperparameters(ignore=["depth_net", "pose_net"])
         self.depth_net, self.pose_net = depth_net, pose_net
@@ -151,6 +152,10 @@ class KBRModule(L.LightningModule):
         target, supports = imgs[:, 0], imgs[:, 1:].transpose(0, 1)            # (B, 3, H, W), (N, B, 3, H, W)
         disps = self.depth_net(imgs_aug[:, 0])
         T, K_pred = self.predict_poses(imgs_aug[:, 0], imgs_aug[:, 1:], offsets)
+        if K_pred is not None and self.training and self.global_step < hp.K_frozen_steps:
+            # The learned-K heads wait: while depth and pose are still random their gradient drags the
+            # focal short (the demo: fx/W 0.70 -> 0.44 within 50 steps); the warp uses their output.
+            K_pred = K_pred.detach()
         K = K_pred if K_pred is not None else batch["K"]
         n, b, _, h, w = supports.shape
         scales = sorted(disps)

@@ -86,3 +86,28 @@ def test_bad_settings_are_refused():
         PoseNet("flow_pyramid", pretrained=False, head="flat")
     with pytest.raises(ValueError, match="too small"):
         FlowPyramidEncoder()(torch.rand(1, 6, 4, 4))
+
+
+def test_frozen_K_heads_get_no_gradient_until_their_step():
+    """model.K_frozen_steps: the warp uses the K heads' output, but no gradient reaches them before that
+    optimiser step (global step 0 here, no trainer); the pose heads learn all along."""
+    from kbr.module import KBRModule
+    from kbr.nets import DepthNet
+
+    torch.manual_seed(0)
+    b, h, w = 2, 64, 96
+    imgs = torch.rand(b, 3, 3, h, w)
+    batch = {"imgs": imgs, "imgs_aug": imgs, "offsets": torch.tensor([[-1, 1]] * b),
+             "K": torch.eye(4).repeat(b, 1, 1)}
+    for frozen, expect_grad in [(10, False), (0, True)]:
+        torch.manual_seed(0)
+        pose = PoseNet("flow_pyramid", pretrained=False, learn_K=True, hidden=8, head="grid", grid=(4, 4),
+                       head_width=16, convention="corrected")
+        model = KBRModule(DepthNet("test_resnet", pretrained=False, num_scales=4, decoder_channels=(8, 16, 32, 64, 128)),
+                          pose, convention="corrected", K_frozen_steps=frozen)
+        model.train()
+        loss, _ = model.forward_losses(batch)
+        loss.backward()
+        k_grads = [p.grad for n, p in pose.named_parameters() if n.startswith(("decoders.focal", "decoders.offset"))]
+        assert all((g is not None) == expect_grad for g in k_grads), frozen
+        assert all(p.grad is not None for n, p in pose.named_parameters() if n.startswith("decoders.pose"))
