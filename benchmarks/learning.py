@@ -53,6 +53,7 @@ from hydra.utils import instantiate
 
 from kbr.config import compose_config
 from kbr.eval.evaluate import evaluate_image, mean_metrics, predict_disparity, upsample_disparity
+from kbr.learned_intrinsics import normalised_K
 
 ALIGNS = ("lsqr", "median")
 
@@ -245,7 +246,7 @@ def pose_accuracy(model, items, data_root: Path, n_pixels: int) -> dict:
     for it in items:
         by_seq.setdefault(it["seq"], {})[it["stem"]] = it
     model.eval()
-    pred, true, groups = [], [], []
+    pred, true, groups, K_seqs = [], [], [], []
     for seq, frames in sorted(by_seq.items()):
         poses = read_poses(data_root, seq)
         width = len(next(iter(frames)))
@@ -260,9 +261,33 @@ def pose_accuracy(model, items, data_root: Path, n_pixels: int) -> dict:
         pred.extend(T.transpose(0, 1).reshape(-1, 4, 4).double().numpy())
         true.extend(np.linalg.inv(poses[sup]) @ poses[s] for p, s, n in trios for sup in (p, n))
         groups += [seq] * (2 * len(trios))
+        if getattr(model.pose_net, "learn_K", False):
+            convention = getattr(model.pose_net, "convention", "official")
+            h, w = target.shape[-2:]
+            Ks = [model.pose_net(target, supports[:, j])[1].double().numpy() for j in range(2)]
+            est = np.median([normalised_K(k, h, w, convention) for K in Ks for k in K], axis=0)
+            it = next(iter(frames.values()))
+            K_seqs.append({"seq": seq, "learned": est.tolist(),
+                           "true": normalised_K(it["K"], *it["image"].shape[:2], convention).tolist()})
     if not pred:
         return {"pairs": 0}
-    return pose_errors(np.stack(pred), np.stack(true), np.array(groups))
+    out = pose_errors(np.stack(pred), np.stack(true), np.array(groups))
+    if K_seqs:
+        out["K_test"] = test_K_summary(K_seqs)
+    return out
+
+
+def test_K_summary(K_seqs: list[dict]) -> dict:
+    """The learned K of each test sequence (median over its triplets' pairs, both supports) against
+    its true K, normalised (fx/W, fy/H, cx/W, cy/H): the focal's mean relative error over the
+    sequences and the principal point's mean error as a fraction of the image size."""
+    est, true = np.array([k["learned"] for k in K_seqs]), np.array([k["true"] for k in K_seqs])
+    rel = np.abs(est[:, :2] / true[:, :2] - 1)
+    return {"sequences": K_seqs, "fx_rel_err_mean": float(rel[:, 0].mean()), "fy_rel_err_mean": float(rel[:, 1].mean()),
+            "fx_rel_err_max": float(rel[:, 0].max()), "fx_over_W_learned_mean": float(est[:, 0].mean()),
+            "fx_over_W_true_mean": float(true[:, 0].mean()),
+            "c_err_mean": float(np.abs(est[:, 2:] - true[:, 2:]).mean()),
+            "c_err_max": float(np.abs(est[:, 2:] - true[:, 2:]).max())}
 
 
 def main() -> None:
@@ -337,7 +362,9 @@ def main() -> None:
                       "ground_ordered_images_trained": res["trained_sky"]["ground_ordered_images"],
                       **{f"disp_corr_{k}": res[f"{k}_disp_corr"] for k in names},
                       "pass_sky(>0.95)": res["trained_sky"]["sky_farther"] > 0.95,
-                      **{f"pose_{k}": res["pose"].get(k) for k in ("t_dir_cos", "rot_err_deg", "yaw_corr")}}
+                      **{f"pose_{k}": res["pose"].get(k) for k in ("t_dir_cos", "rot_err_deg", "rot_true_deg", "yaw_corr")},
+                      **{f"K_test_{k}": res["pose"].get("K_test", {}).get(k)
+                         for k in ("fx_rel_err_mean", "fx_rel_err_max", "c_err_mean", "c_err_max")}}
     (out_dir / "learning_benchmark.json").write_text(json.dumps(res, indent=2))
     if args.json:
         print(json.dumps(res, indent=2))

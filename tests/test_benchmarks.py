@@ -97,7 +97,7 @@ def test_train_step_demo_smoke(tmp_path, monkeypatch):
     res = run_main(train_step, ["--preset", "demo", "--steps", "2", "--warmup", "1", "--data-root",
                                 str(tmp_path / "data"), "--out-dir", str(tmp_path / "run")], tmp_path)
     (r,) = res
-    assert r["preset"] == "demo" and r["depth"] == "resnet10t" and r["pose"] == "regnetx_002"
+    assert r["preset"] == "demo" and r["depth"] == "resnet10t" and r["pose"] == "flow_pyramid"
     assert sorted(r["shape"]) == [64, 96] and r["batch_size"] == 2 and r["supports"] == 2 and r["keep_freed_memory"] is True
     assert set(r["split_s_median"]) >= {"data_wait", "forward", "loss", "backward", "optimiser"}
     assert all(positive(r["split_s_median"][k]) for k in ("data_wait", "forward", "backward", "optimiser"))

@@ -8,11 +8,14 @@ depth_net:
   decoder_channels: [8, 16, 32, 64, 128]
 pose_net:
   _target_: kbr.nets.PoseNet
-  encoder: regnetx_002
+  encoder: flow_pyramid   # a fixed correlation stem (kbr/nets/flow.py): the flow, not the frames
   pretrained: false
   learn_K: ${method.learn_K}
-  out_scale: 0.01
-  hidden: 256
+  out_scale: 0.05        # x5 the official 0.01: from scratch its rotations stayed 4.7x too small (seed 42)
+  hidden: 32
+  head: grid              # an MLP on an 8x8 grid of the flow: where it moves, not only how much
+  grid: [8, 8]
+  head_width: 256
   convention: ${recipe}
 fwd_pose: ${method.fwd_pose}
 min_depth: 0.1
@@ -25,6 +28,9 @@ scheduler:              # the official shape in steps: a short warm-up, x0.1 for
   warmup_start: 0.1
   step_size: 330
   gamma: 0.1
+# The learned-K heads get no gradient for the first N optimiser steps (their initial output is used).
+# 0: from the start. 200 held seed 2's fx/W at 0.70 that long; by step 330 it was 0.50 all the same.
+K_frozen_steps: 0
 log_images_every_n_steps: 100
 channels_last: true
 convention: ${recipe}
