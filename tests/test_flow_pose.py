@@ -111,3 +111,18 @@ def test_frozen_K_heads_get_no_gradient_until_their_step():
         k_grads = [p.grad for n, p in pose.named_parameters() if n.startswith(("decoders.focal", "decoders.offset"))]
         assert all((g is not None) == expect_grad for g in k_grads), frozen
         assert all(p.grad is not None for n, p in pose.named_parameters() if n.startswith("decoders.pose"))
+
+
+def test_zero_init_pose_starts_at_the_identity_and_still_learns():
+    torch.manual_seed(0)
+    net = PoseNet("flow_pyramid", pretrained=False, learn_K=True, hidden=8, head="grid", grid=(4, 4), head_width=16,
+                  out_scale=0.05, zero_init_pose=True, convention="corrected")
+    a, b = torch.rand(2, 3, 64, 96), torch.rand(2, 3, 64, 96)
+    T, K = net(a, b)
+    assert torch.equal(T, torch.eye(4).expand(2, 4, 4))
+    T[:, :3, 3].sum().backward()
+    assert net.decoders["pose"][-1].weight.grad.abs().sum() > 0       # the zeroed layer gets a gradient
+    off = PoseNet("flow_pyramid", pretrained=False, hidden=8, head="grid", grid=(4, 4), head_width=16, out_scale=0.05)
+    assert not torch.equal(off(a, b)[0], torch.eye(4).expand(2, 4, 4))
+    pooled = PoseNet("test_resnet", pretrained=False, hidden=8, zero_init_pose=True)   # the official head too
+    assert torch.equal(pooled(a, b)[0], torch.eye(4).expand(2, 4, 4))

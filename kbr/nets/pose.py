@@ -51,7 +51,8 @@ class PoseNet(nn.Module):
 
     def __init__(self, encoder: str = "convnext_tiny", pretrained: bool | str = True, learn_K: bool = False,
                  out_scale: float = 0.01, hidden: int = 256, convention: str = "official",
-                 head: str = "pool", grid: tuple[int, int] = (8, 8), head_width: int = 256):
+                 head: str = "pool", grid: tuple[int, int] = (8, 8), head_width: int = 256,
+                 zero_init_pose: bool = False):
         super().__init__()
         if head not in ("pool", "grid"):
             raise ValueError(f"model.pose_net.head must be 'pool' (official) or 'grid', got '{head}'")
@@ -67,6 +68,12 @@ class PoseNet(nn.Module):
         # 12 outputs, of which the first 6 are used: the official network predicts a pose "per input
         # image" (an SfM-Learner legacy) and keeps the first; kept so its checkpoints load strictly.
         self.decoders = nn.ModuleDict({"pose": make(12)})
+        if zero_init_pose:
+            # The motion starts at the identity and grows only as it is learned: random initial rotations
+            # move every pixel by f x angle, and the learned focal shrank to make that flow small.
+            last = [m for m in self.decoders["pose"].modules() if isinstance(m, (nn.Linear, nn.Conv2d))][-1]
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
         self.learn_K = learn_K
         if learn_K:
             self.decoders["focal"] = make(2, nn.Softplus())

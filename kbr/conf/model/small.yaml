@@ -16,6 +16,7 @@ pose_net:
   head: grid              # an MLP on an 8x8 grid of the flow: where it moves, not only how much
   grid: [8, 8]
   head_width: 256
+  zero_init_pose: true    # the motion starts at the identity (random rotations at 0.05 drag the learned focal short)
   convention: ${recipe}
 fwd_pose: ${method.fwd_pose}
 min_depth: 0.1
