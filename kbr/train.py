@@ -38,9 +38,8 @@ def run(cfg: DictConfig) -> dict:
     import torch
     from hydra.utils import instantiate
 
-    from kbr.tracking import finish_run
-
     from kbr.console import quiet_console
+    from kbr.tracking import finish_run
 
     quiet_console()
     L.seed_everything(cfg.seed, workers=True)

@@ -54,8 +54,11 @@ def _frame_numbers(n: int, keep: int, every: int) -> np.ndarray:
     return (idx // keep) * every + idx % keep
 
 
-def render_sequence(rng: np.random.Generator, kind: str, n_frames: int, keep: int, every: int,
-                    sway_rng: np.random.Generator | None = None):
+def sequence_camera_path_scene(rng: np.random.Generator, kind: str, n_frames: int, keep: int, every: int,
+                               sway_rng: np.random.Generator | None = None):
+    """A sequence's frame size (h, w), K, kept frame numbers, camera-to-world poses of every original
+    frame and world, drawn from ``rng`` in this order (the renders and ``kbr.data.synthetic.motion``
+    depend on it)."""
     h, w = FRAME_SHAPES[rng.integers(len(FRAME_SHAPES))]
     f = rng.uniform(0.5, 1.2) * w
     K = np.eye(4)
@@ -64,8 +67,13 @@ def render_sequence(rng: np.random.Generator, kind: str, n_frames: int, keep: in
     K[1, 2] = (h - 1) / 2 + rng.uniform(-0.1, 0.1) * h
     numbers = _frame_numbers(n_frames, keep, every)
     poses_all = random_trajectory(rng, kind, int(numbers[-1]) + 1, sway_rng)
-    length = float(poses_all[-1, 2, 3]) + 2
-    scene = random_scene(rng, kind, length)
+    scene = random_scene(rng, kind, float(poses_all[-1, 2, 3]) + 2)
+    return (int(h), int(w)), K, numbers, poses_all, scene
+
+
+def render_sequence(rng: np.random.Generator, kind: str, n_frames: int, keep: int, every: int,
+                    sway_rng: np.random.Generator | None = None):
+    (h, w), K, numbers, poses_all, scene = sequence_camera_path_scene(rng, kind, n_frames, keep, every, sway_rng)
     for n in numbers:
         rgb, depth = scene.render(K, poses_all[n], h, w)
         yield int(n), rgb, depth, poses_all[n], K

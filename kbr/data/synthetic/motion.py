@@ -41,21 +41,12 @@ def sequence_motion(seed: int, index: int, kind: str, offsets=(1, 3, 5), shape: 
     stored size), per offset k (support t + k), and the share of pixels whose translation flow
     exceeds 1 px. ``n_frames``, ``keep``, ``every``: the sequence's (``SyntheticConfig``), which fix the
     length of its path and so its world."""
-    from kbr.data.synthetic.generate import FRAME_SHAPES, _frame_numbers
-    from kbr.data.synthetic.scene import random_scene
-    from kbr.data.synthetic.trajectory import random_trajectory
+    from kbr.data.synthetic.generate import sequence_camera_path_scene
 
-    rng = np.random.default_rng([seed, index])
-    h, w = FRAME_SHAPES[rng.integers(len(FRAME_SHAPES))]   # the draws of render_sequence, in its order
-    f = rng.uniform(0.5, 1.2) * w
-    K = np.eye(4)
-    K[0, 0], K[1, 1] = f, f * rng.uniform(0.98, 1.02)
-    K[0, 2] = (w - 1) / 2 + rng.uniform(-0.1, 0.1) * w
-    K[1, 2] = (h - 1) / 2 + rng.uniform(-0.1, 0.1) * h
-    n = int(_frame_numbers(n_frames, keep, every)[-1]) + 1   # the path's length sets the scene's
     sway = np.random.default_rng([seed, index, 7]) if version >= 7 else None
-    poses = random_trajectory(rng, kind, n, sway)
-    scene = random_scene(rng, kind, float(poses[-1, 2, 3]) + 2)
+    (h, w), K, _, poses, scene = sequence_camera_path_scene(np.random.default_rng([seed, index]), kind, n_frames,
+                                                            keep, every, sway)
+    n = len(poses)
     if shape is not None:
         sy, sx = shape[0] / h, shape[1] / w
         K = K.copy()
