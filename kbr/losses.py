@@ -1,11 +1,16 @@
 """Self-supervised losses: SSIM, photometric, minimum reconstruction with automasking, smoothness."""
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import Tensor
 import torch.nn.functional as F
 
-__all__ = ["reflect_box_mean3", "ssim", "photometric_loss", "stacked_photometric_loss", "reconstruction_loss", "smoothness_loss"]
+from kbr.profiling import region
+
+__all__ = ["reflect_box_mean3", "ssim", "photometric_loss", "stacked_photometric_loss", "identity_photometric_loss",
+           "reconstruction_loss", "smoothness_loss"]
 
 
 def _sum3x3(x: Tensor) -> Tensor:
@@ -64,7 +69,7 @@ def ssim(x: Tensor, y: Tensor, c1: float = 0.01 ** 2, c2: float = 0.03 ** 2) -> 
     ``y`` may broadcast against ``x`` (one target for many warped views): its moments are then
     pooled once, not once per view.
     """
-    with torch.autocast(device_type=x.device.type, enabled=False):
+    with torch.autocast(device_type=x.device.type, enabled=False), region("ssim"):
         x, y = x.float(), y.float()
         mu_y, yy = pooled(y, y * y)
         mu_x, xx, xy = pooled(x, x * x, x * y)
@@ -77,11 +82,12 @@ def ssim(x: Tensor, y: Tensor, c1: float = 0.01 ** 2, c2: float = 0.03 ** 2) -> 
 def photometric_loss(pred: Tensor, target: Tensor, ssim_weight: float = 0.85) -> Tensor:
     """alpha * (1 - SSIM) / 2 + (1 - alpha) * L1, averaged over channels -> (..., 1, H, W).
     ``target`` may broadcast against ``pred``."""
-    l1 = (pred.float() - target.float()).abs().mean(-3, keepdim=True)
-    if ssim_weight == 0:
-        return l1
-    s = ((1 - ssim(pred, target)) / 2).clamp(0, 1).mean(-3, keepdim=True)
-    return ssim_weight * s + (1 - ssim_weight) * l1
+    with region("photometric"):
+        l1 = (pred.float() - target.float()).abs().mean(-3, keepdim=True)
+        if ssim_weight == 0:
+            return l1
+        s = ((1 - ssim(pred, target)) / 2).clamp(0, 1).mean(-3, keepdim=True)
+        return ssim_weight * s + (1 - ssim_weight) * l1
 
 
 def stacked_photometric_loss(target: Tensor, images: Tensor | list[Tensor], ssim_weight: float = 0.85) -> Tensor:
@@ -91,9 +97,20 @@ def stacked_photometric_loss(target: Tensor, images: Tensor | list[Tensor], ssim
     return photometric_loss(images, target, ssim_weight)
 
 
+def identity_photometric_loss(target: Tensor, supports: Tensor | list[Tensor], ssim_weight: float = 0.85,
+                              use_min: bool = True, photometric: Callable = stacked_photometric_loss) -> Tensor:
+    """Automasking's identity loss: the unwarped supports (N, B, C, H, W) against the target, reduced
+    over supports as the reprojection is (min or mean) -> (B, 1, H, W). ``photometric``: the
+    ``stacked_photometric_loss`` to use (a compiled one)."""
+    with region("automask"):
+        identity = photometric(target, supports, ssim_weight)
+        return identity.min(0)[0] if use_min else identity.mean(0)
+
+
 def reconstruction_loss(target: Tensor, warped: Tensor | list[Tensor], supports: Tensor | list[Tensor] | None = None,
                         ssim_weight: float = 0.85, use_min: bool = True, automask: bool = True,
-                        identity_loss: Tensor | None = None, valid: Tensor | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+                        identity_loss: Tensor | None = None, valid: Tensor | None = None,
+                        photometric: Callable = stacked_photometric_loss) -> tuple[Tensor, dict[str, Tensor]]:
     """Minimum reprojection loss over support frames with Monodepth2 automasking.
 
     ``warped`` are the N supports synthesised into the target view, (N, B, C, H, W), optionally with
@@ -108,31 +125,35 @@ def reconstruction_loss(target: Tensor, warped: Tensor | list[Tensor], supports:
     it reads costs nothing on textureless regions (the sky at the image's top edge) whatever the
     depth, so it would win the minimum and leave those pixels untrained. A pixel outside every
     support falls to the identity loss with automasking, and out of the loss without.
+
+    ``photometric``: the ``stacked_photometric_loss`` to use (``KBRModule(compile=True)`` passes a
+    compiled one).
     """
     warped = torch.stack(list(warped)) if isinstance(warped, (list, tuple)) else warped
-    reproj = stacked_photometric_loss(target, warped, ssim_weight)          # (..., N, B, 1, H, W)
-    if valid is not None:
-        if use_min:
-            reproj = reproj.masked_fill(~valid, float("inf")).min(-5)[0]
+    reproj = photometric(target, warped, ssim_weight)                        # (..., N, B, 1, H, W)
+    with region("min_reprojection"):
+        if valid is not None:
+            if use_min:
+                reproj = reproj.masked_fill(~valid, float("inf")).min(-5)[0]
+            else:
+                n_valid = valid.sum(-5)
+                reproj = (reproj * valid).sum(-5) / n_valid.clamp(min=1)
+                reproj = reproj.masked_fill(n_valid == 0, float("inf"))
         else:
-            n_valid = valid.sum(-5)
-            reproj = (reproj * valid).sum(-5) / n_valid.clamp(min=1)
-            reproj = reproj.masked_fill(n_valid == 0, float("inf"))
-    else:
-        reproj = reproj.min(-5)[0] if use_min else reproj.mean(-5)
+            reproj = reproj.min(-5)[0] if use_min else reproj.mean(-5)
     out = {}
     if automask:
         if identity_loss is None:
             if supports is None:
                 raise ValueError("automask=True needs the unwarped 'supports' or their 'identity_loss'")
-            identity_loss = stacked_photometric_loss(target, supports, ssim_weight)
-            identity_loss = identity_loss.min(0)[0] if use_min else identity_loss.mean(0)
-        # Noise at float resolution breaks exact ties (e.g. a perfectly static pair), drawn afresh
-        # for each scale as the official code does.
-        ident = identity_loss.expand_as(reproj)
-        ident = ident + torch.finfo(ident.dtype).eps * torch.randn_like(ident)
-        out["automask"] = (reproj <= ident).float().detach()   # ties go to the warp (min's first index)
-        loss_map = torch.minimum(reproj, ident)
+            identity_loss = identity_photometric_loss(target, supports, ssim_weight, use_min, photometric)
+        with region("automask"):
+            # Noise at float resolution breaks exact ties (e.g. a perfectly static pair), drawn afresh
+            # for each scale as the official code does.
+            ident = identity_loss.expand_as(reproj)
+            ident = ident + torch.finfo(ident.dtype).eps * torch.randn_like(ident)
+            out["automask"] = (reproj <= ident).float().detach()   # ties go to the warp (min's first index)
+            loss_map = torch.minimum(reproj, ident)
     else:
         seen = torch.isfinite(reproj)          # all True unless ``valid`` excluded a pixel
         loss_map = torch.where(seen, reproj, torch.zeros_like(reproj))

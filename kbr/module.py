@@ -19,7 +19,8 @@ import torch.nn.functional as F
 from kbr.callbacks import is_logging_step
 from kbr.config import ConfigurationError
 from kbr.geometry import invert_pose, sigmoid_to_depth, warp_supports
-from kbr.losses import reconstruction_loss, smoothness_loss, stacked_photometric_loss
+from kbr.losses import identity_photometric_loss, reconstruction_loss, smoothness_loss, stacked_photometric_loss
+from kbr.profiling import region
 
 log = logging.getLogger(__name__)
 
@@ -48,13 +49,21 @@ class KBRModule(L.LightningModule):
                  lr: float = 1e-4, weight_decay: float = 1e-3,
                  scheduler: dict | None = None, log_images_every_n_steps: int = 200,
                  viz_dir: str | None = None, channels_last: bool = False, convention: str = "official",
-                 K_frozen_steps: int = 0):
+                 K_frozen_steps: int = 0, compile: bool = False, compile_backend: str = "inductor"):
         super().__init__()
         self.save_hyperparameters(ignore=["depth_net", "pose_net"])
         self.depth_net, self.pose_net = depth_net, pose_net
         if channels_last:  # faster convolutions on CPU (oneDNN) and on tensor cores
             self.depth_net.to(memory_format=torch.channels_last)
             self.pose_net.to(memory_format=torch.channels_last)
+        self._photometric = stacked_photometric_loss
+        if compile:
+            # In place (nn.Module.compile): the state-dict keys stay the eager networks' (no
+            # "_orig_mod."), so checkpoints load either way. The photometric loss (SSIM, L1) is the
+            # loss's heavy part; view synthesis stays eager (grid_sample and the K inverse).
+            self.depth_net.compile(backend=compile_backend)
+            self.pose_net.compile(backend=compile_backend)
+            self._photometric = torch.compile(stacked_photometric_loss, backend=compile_backend)
         self.viz_dir = Path(viz_dir) if viz_dir else None
         self._rng_to_restore: dict | None = None
         self._dataset_K_known = True   # False: some training sequence has no K (NaN), see setup()
@@ -150,8 +159,10 @@ class KBRModule(L.LightningModule):
         imgs, imgs_aug, offsets = batch["imgs"], batch["imgs_aug"], batch["offsets"]
         hp = self.hparams
         target, supports = imgs[:, 0], imgs[:, 1:].transpose(0, 1)            # (B, 3, H, W), (N, B, 3, H, W)
-        disps = self.depth_net(imgs_aug[:, 0])
-        T, K_pred = self.predict_poses(imgs_aug[:, 0], imgs_aug[:, 1:], offsets)
+        with region("depth_net"):
+            disps = self.depth_net(imgs_aug[:, 0])
+        with region("pose_net"):
+            T, K_pred = self.predict_poses(imgs_aug[:, 0], imgs_aug[:, 1:], offsets)
         if K_pred is not None and self.training and self.global_step < hp.K_frozen_steps:
             # The learned-K heads wait: while depth and pose are still random their gradient drags the
             # focal short (the demo: fx/W 0.70 -> 0.44 within 50 steps); the warp uses their output.
@@ -159,21 +170,22 @@ class KBRModule(L.LightningModule):
         K = K_pred if K_pred is not None else batch["K"]
         n, b, _, h, w = supports.shape
         scales = sorted(disps)
-        # Every scale's disparity upsampled to the input size: all scales and supports in one warp.
-        disp_up = torch.stack([F.interpolate(disps[k], size=(h, w), mode="bilinear", align_corners=False)
-                               for k in scales])                                  # (S, B, 1, H, W)
-        depth = sigmoid_to_depth(disp_up, hp.min_depth, hp.max_depth)
-        if hp.mask_out_of_view:                                                  # (S, N, B, 3, H, W)
-            warped, valid = warp_supports(supports, depth, K, T, hp.convention, return_valid=True)
-        else:
-            warped, valid = warp_supports(supports, depth, K, T, hp.convention), None
+        with region("view_synthesis"):
+            # Every scale's disparity upsampled to the input size: all scales and supports in one warp.
+            disp_up = torch.stack([F.interpolate(disps[k], size=(h, w), mode="bilinear", align_corners=False)
+                                   for k in scales])                                  # (S, B, 1, H, W)
+            depth = sigmoid_to_depth(disp_up, hp.min_depth, hp.max_depth)
+            if hp.mask_out_of_view:                                                  # (S, N, B, 3, H, W)
+                warped, valid = warp_supports(supports, depth, K, T, hp.convention, return_valid=True)
+            else:
+                warped, valid = warp_supports(supports, depth, K, T, hp.convention), None
         identity = None
         if hp.automask:  # the unwarped supports do not depend on the scale: compute once
-            identity = stacked_photometric_loss(target, supports, hp.ssim_weight)
-            identity = identity.min(0)[0] if hp.use_min else identity.mean(0)
+            identity = identity_photometric_loss(target, supports, hp.ssim_weight, hp.use_min, self._photometric)
         photo, maps = reconstruction_loss(target, warped, None, hp.ssim_weight, hp.use_min, hp.automask,
-                                          identity_loss=identity, valid=valid)
-        smooth = torch.stack([smoothness_loss(disps[k], target) / 2 ** k for k in scales]).mean()
+                                          identity_loss=identity, valid=valid, photometric=self._photometric)
+        with region("smoothness"):
+            smooth = torch.stack([smoothness_loss(disps[k], target) / 2 ** k for k in scales]).mean()
         total = photo + hp.smooth_weight * smooth
         mask = maps["automask"][0]
         out = {"loss/photo": photo.detach(), "loss/smooth": smooth.detach(), "automask": mask.mean(),

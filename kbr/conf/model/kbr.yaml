@@ -28,4 +28,7 @@ scheduler:              # official: LinearLR(x0.1 -> x1 over 4 epochs) chained w
   gamma: 0.1
 log_images_every_n_steps: 1000
 channels_last: true
+# torch.compile on the networks and the photometric loss (CPU and CUDA); benchmarks/train_step.py --compile measures it.
+compile: false
+compile_backend: inductor   # torch.compile's backend; aot_eager traces without generating kernels (debugging)
 convention: ${recipe}

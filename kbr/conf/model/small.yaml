@@ -34,4 +34,7 @@ scheduler:              # the official shape in steps: a short warm-up, x0.1 for
 K_frozen_steps: 0
 log_images_every_n_steps: 100
 channels_last: true
+# torch.compile on the networks and the photometric loss (CPU and CUDA); benchmarks/train_step.py --compile measures it.
+compile: false
+compile_backend: inductor   # torch.compile's backend; aot_eager traces without generating kernels (debugging)
 convention: ${recipe}
