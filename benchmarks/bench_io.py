@@ -32,3 +32,28 @@ def emit(result, as_json: bool, out: str | Path | None) -> None:
         print(text)
     if out:
         Path(out).write_text(text)
+
+
+def matmul_gflops(threads: int = 2, n: int = 2048, reps: int = 10) -> float:
+    """The machine's speed reference beside every time: fp32 GFLOP/s of an n x n matmul on
+    ``threads`` threads (median of 3 rounds after one untimed product). Machines of the same name
+    differ up to 4x; times are comparable only in units of this."""
+    import statistics
+    import time
+
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        a = torch.randn(n, n)
+        a @ a
+        rates = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                a @ a
+            rates.append(2 * n ** 3 * reps / (time.perf_counter() - t0) / 1e9)
+        return statistics.median(rates)
+    finally:
+        torch.set_num_threads(before)

@@ -8,7 +8,8 @@ Prints one JSON object (and writes it to ``--out``) with:
 - ``step``: the paper-scale training step (``benchmarks/train_step.py --preset P2``: ConvNeXt-B depth +
   ConvNeXt-T pose, 384x640, batch 4) on one GPU: median step time and peak allocated GPU memory for
   fp32 with TF32 matmuls (``matmul=high``, as preset=paper) and for bf16-mixed, and the A/B of
-  ``cudnn.benchmark`` off and ``channels_last`` off against the default (fp32, both on);
+  ``cudnn.benchmark`` off and ``channels_last`` off against the default (fp32, both on), and
+  ``model.compile=true`` (torch.compile) in fp32 and bf16-mixed with its compile time;
 - ``data``: the real loader feeding that step: ``SlowTVDataset`` on 720p JPEG fixture frames
   (``benchmarks/data_loading.py``'s layout) with flip, jitter and AR-Aug (p = 0.7, 384x640 budget),
   ``min(8, cpus - 1)`` workers, the P2 model training on the GPU; the fraction of the wall time the
@@ -50,13 +51,16 @@ def step_part(cuda: bool, tiny: bool) -> dict:
                 "bf16_mixed": ["--precision", "bf16-mixed", "--cudnn-benchmark", "--channels-last"],
                 "cudnn_benchmark_off": ["--precision", "32", "--no-cudnn-benchmark", "--channels-last"],
                 "channels_last_off": ["--precision", "32", "--cudnn-benchmark", "--no-channels-last"]}
+    if not tiny:   # model.compile=true; at smoke sizes on the CPU its minute of compilation checks nothing new
+        settings["compiled"] = ["--precision", "32", "--cudnn-benchmark", "--channels-last", "--compile"]
+        settings["compiled_bf16_mixed"] = ["--precision", "bf16-mixed", "--cudnn-benchmark", "--channels-last", "--compile"]
     out = {}
     for name, extra in settings.items():
         cmd = [sys.executable, str(BENCH / "train_step.py"), "--worker", *base, *extra]
         rc, res = run_worker(cmd, cwd=ROOT)
         out[name] = ({"error": f"train_step exited {rc}"} if res is None else
-                     {k: res[k] for k in ("step_s_median", "step_s_min", "peak_gpu_mib", "peak_rss_mib",
-                                          "precision", "cudnn_benchmark", "channels_last")})
+                     {k: res.get(k) for k in ("step_s_median", "step_s_min", "peak_gpu_mib", "peak_rss_mib",
+                                              "precision", "cudnn_benchmark", "channels_last", "compile", "compile_s")})
     ref = out["fp32_tf32"].get("step_s_median")
     for name, r in out.items():
         if ref and r.get("step_s_median"):

@@ -51,6 +51,7 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 
+from bench_io import matmul_gflops
 from kbr.config import compose_config
 from kbr.eval.evaluate import evaluate_image, mean_metrics, predict_disparity, upsample_disparity
 from kbr.learned_intrinsics import normalised_K
@@ -331,8 +332,14 @@ def main() -> None:
     if args.run is None:
         from kbr.train import run
 
+        threads = torch.get_num_threads()
+        before = matmul_gflops(threads)
         run(cfg)
         res["train_wall_s"] = time.time() - t
+        # The time means something only beside the machine's rate (machines differ up to 4x).
+        res["matmul_gflops"] = {"before": before, "after": matmul_gflops(threads), "threads": threads}
+        print(f"training took {res['train_wall_s']:.0f} s; 2048^2 fp32 matmul {before:.0f} / "
+              f"{res['matmul_gflops']['after']:.0f} GFLOP/s before / after on {threads} threads", file=sys.stderr)
     ckpt = torch.load(out_dir / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     trained_root = ((ckpt.get("kbr_config") or {}).get("data") or {}).get("root")
     if trained_root and Path(trained_root).resolve() != data_root.resolve():

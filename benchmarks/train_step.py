@@ -3,6 +3,7 @@
 
     python benchmarks/train_step.py --preset P1 [--precision 32|bf16-mixed] [--steps 10] [--warmup 2] [--json]
     python benchmarks/train_step.py --preset P2 --steps 5 --json
+    python benchmarks/train_step.py --preset P1 --compile --warmup 2      # torch.compile (model.compile=true)
     python benchmarks/train_step.py --preset P2 --device cuda [--cudnn-benchmark] [--no-channels-last] --json
     python benchmarks/train_step.py --preset demo [--no-keep-freed-memory] [--steps 20] [--json]
 
@@ -33,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench_io import emit, print_worker_result, run_worker
+from bench_io import emit, matmul_gflops, print_worker_result, run_worker
 
 PRESETS = {
     "P1": dict(depth="resnet18", pose="resnet18", shape=(192, 320), steps=10),
@@ -123,35 +124,57 @@ def step_timer(t: dict, rows: list, losses: list, depth_t: NetTimer, pose_t: Net
     return StepTimer()
 
 
-def network_flops(model, batch: dict) -> dict:
+def network_flops(model, batch: dict, timed: bool = True) -> dict:
     """FLOPs of one forward and backward of the depth and pose networks on ``batch`` (the training
     step's calls: the target through the depth network, every (target, support) pair through the
-    pose network), and their wall time alone (median of 3 after one untimed)."""
+    pose network), and (``timed``) their wall time alone (median of 3 after one untimed).
+
+    The forward is counted (``torch.utils.flop_counter``); the backward is taken as twice the forward
+    (the input and the weight gradients, one forward each): the counter's own backward formula counts
+    a grouped (depthwise) convolution's gradient as a dense one, 2.8x the true total at P2 (ConvNeXt's
+    7x7 depthwise convolutions)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     x, sup, off = batch["imgs_aug"][:, 0], batch["imgs_aug"][:, 1:], batch["offsets"]
 
     def depth():
-        sum(d.mean() for d in model.depth_net(x).values()).backward()
+        return sum(d.mean() for d in model.depth_net(x).values())
 
     def pose():
         T, K = model.predict_poses(x, sup, off)
-        (T.sum() + (K.sum() if K is not None else 0)).backward()
+        return T.sum() + (K.sum() if K is not None else 0)
 
     out = {}
-    for name, fn in (("depth", depth), ("pose", pose)):
+    for name, forward in (("depth", depth), ("pose", pose)):
         with FlopCounterMode(display=False) as fc:
-            fn()
-        times = []
-        for _ in range(4):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        out[name] = {"gflop_fwd_bwd": fc.get_total_flops() / 1e9, "s_fwd_bwd": statistics.median(times[1:])}
+            loss = forward()
+        loss.backward()
+        out[name] = {"gflop_fwd": fc.get_total_flops() / 1e9, "gflop_fwd_bwd": 3 * fc.get_total_flops() / 1e9}
+
+        def fn(forward=forward):
+            forward().backward()
+
+        if timed:
+            times = []
+            for _ in range(4):
+                t0 = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - t0)
+            out[name]["s_fwd_bwd"] = statistics.median(times[1:])
     model.zero_grad(set_to_none=True)
     g = sum(v["gflop_fwd_bwd"] for v in out.values())
+    if not timed:
+        return {**out, "gflop_per_step": g}
     s = sum(v["s_fwd_bwd"] for v in out.values())
     return {**out, "gflop_per_step": g, "networks_s": s, "achieved_gflops": g / s}
+
+
+def add_roof(res: dict, gflops_before: float, threads: int) -> None:
+    """The machine's matmul rate before and after, and the networks' FLOPs (convolutions and matrix
+    products, forward + backward) over the step's median time as a fraction of that rate: the roof."""
+    g = {"before": gflops_before, "after": matmul_gflops(threads)}
+    res["matmul_gflops"] = g
+    res["roof_fraction"] = res["flops"]["gflop_per_step"] / res["step_s_median"] / max(g["before"], g["after"])
 
 
 def run_demo_worker(args) -> dict:
@@ -167,6 +190,7 @@ def run_demo_worker(args) -> dict:
 
         keep_freed_memory()
     torch.set_num_threads(args.threads)
+    gflops_before = matmul_gflops(args.threads)
     out_dir = Path(args.out_dir or "outputs/benchmarks/train_step_demo").resolve()
     overrides = ["logger=none"] + ([f"data.root={args.data_root}"] if args.data_root else [])
     cfg = compose_config(overrides, out_dir)
@@ -192,7 +216,7 @@ def run_demo_worker(args) -> dict:
     trainer.fit(model, datamodule=datamodule)
     timed = rows[args.warmup:]
     shape = list(first["imgs"].shape)
-    return {"preset": "demo", "depth": cfg.model.depth_net.encoder, "pose": cfg.model.pose_net.encoder,
+    res = {"preset": "demo", "depth": cfg.model.depth_net.encoder, "pose": cfg.model.pose_net.encoder,
             "shape": shape[-2:], "batch_size": shape[0], "supports": shape[1] - 1, "precision": str(cfg.trainer.precision),
             "threads": args.threads, "num_workers": int(cfg.data.num_workers), "keep_freed_memory": args.keep_freed_memory,
             "step_s_median": statistics.median(r["step"] for r in timed), "step_s_min": min(r["step"] for r in timed),
@@ -200,6 +224,8 @@ def run_demo_worker(args) -> dict:
             "peak_rss_mib": peak_rss_mib(), "fixed_batch_loss": fixed_loss, "losses": losses,
             "split_s_median": {k: statistics.median(r[k] for r in timed) for k in timed[0] if k != "step"},
             "flops": flops, "step_s": summary([r["step"] for r in timed])}
+    add_roof(res, gflops_before, args.threads)
+    return res
 
 
 def run_step_worker(args) -> dict:
@@ -220,11 +246,21 @@ def run_step_worker(args) -> dict:
     torch.backends.cudnn.benchmark = args.cudnn_benchmark
     spec = PRESETS[args.preset]
     torch.manual_seed(42)
+    gflops_before = None if cuda else matmul_gflops(args.threads)
     model = KBRModule(DepthNet(spec["depth"], pretrained=False), PoseNet(spec["pose"], pretrained=False, learn_K=True),
                       lr=1e-4, weight_decay=1e-3, scheduler={"warmup": 0, "step_size": 0}, log_images_every_n_steps=0,
                       channels_last=args.channels_last)
-    depth_t, pose_t = NetTimer(model.depth_net, cuda), NetTimer(model.pose_net, cuda)
     batch = make_batch(spec["shape"])
+    # Counted on the eager networks before the step (the counter and compiled graphs do not mix).
+    flops = network_flops(model, batch, timed=False) if not cuda else None
+    if args.compile:
+        model = KBRModule(model.depth_net, model.pose_net, lr=1e-4, weight_decay=1e-3,
+                          scheduler={"warmup": 0, "step_size": 0}, log_images_every_n_steps=0,
+                          channels_last=args.channels_last, compile=True)
+    # Hooks on a compiled network would be traced into it (and break its graph): compiled, the
+    # networks' forward is not timed apart from the loss ("forward" 0, "loss" both).
+    timed_nets = (torch.nn.Module(), torch.nn.Module()) if args.compile else (model.depth_net, model.pose_net)
+    depth_t, pose_t = NetTimer(timed_nets[0], cuda), NetTimer(timed_nets[1], cuda)
     total = args.warmup + args.steps
     t: dict = {}
     rows: list[dict] = []
@@ -245,7 +281,12 @@ def run_step_worker(args) -> dict:
            "split_s_median": {k: statistics.median(r[k] for r in timed) for k in timed[0] if k not in ("step", "data_wait")},
            "step_s": summary([r["step"] for r in timed]), "warmup_step_s": [r["step"] for r in rows[:args.warmup]],
            "params": {"depth": sum(p.numel() for p in model.depth_net.parameters()),
-                      "pose": sum(p.numel() for p in model.pose_net.parameters())}}
+                      "pose": sum(p.numel() for p in model.pose_net.parameters())},
+           "compile": args.compile, "flops": flops}
+    if not cuda:
+        add_roof(res, gflops_before, args.threads)
+    if args.compile:
+        res["compile_s"] = res["warmup_step_s"][0] - res["step_s_median"]
     return res
 
 
@@ -258,7 +299,13 @@ def print_table(results: list[dict]) -> None:
         print(f"{r['preset']:<6} {r['precision']:<10} {r['step_s_median']:9.3f} {r['step_s_min']:9.3f} {wait} "
               f"{s['forward']:7.3f} {s['loss']:7.3f} {s['backward']:7.3f} {s['optimiser']:7.3f} "
               f"{r['peak_rss_mib']:8.0f}M")
-        if "flops" in r:
+        if "matmul_gflops" in r:
+            g = r["matmul_gflops"]
+            print(f"  machine: 2048^2 fp32 matmul {g['before']:.0f} / {g['after']:.0f} GFLOP/s before / after on "
+                  f"{r['threads']} threads; networks {r['flops']['gflop_per_step']:.1f} GFLOP per step (forward + "
+                  f"backward) = {r['roof_fraction']:.0%} of that roof"
+                  + (f"; compile {r['compile_s']:.1f} s (first step minus the median)" if r.get("compile") else ""))
+        if r.get("flops") and "networks_s" in r["flops"]:
             f = r["flops"]
             print(f"  networks: {f['gflop_per_step']:.1f} GFLOP per step (depth {f['depth']['gflop_fwd_bwd']:.1f}, "
                   f"pose {f['pose']['gflop_fwd_bwd']:.1f}; forward + backward), {f['networks_s']:.3f} s alone: "
@@ -277,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                    help="channels_last networks, as conf/model/*.yaml (default: on; --no-channels-last: off)")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the step runs (default: cpu)")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=False,
+                   help="P1/P2: model.compile=true, torch.compile on the networks and the photometric loss "
+                        "(the first warm-up step includes the compilation; default: off)")
     p.add_argument("--cudnn-benchmark", action=argparse.BooleanOptionalAction, default=False,
                    help="torch.backends.cudnn.benchmark (preset=paper turns it on; default here: off)")
     p.add_argument("--keep-freed-memory", action=argparse.BooleanOptionalAction, default=True,
@@ -303,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd.append("--channels-last" if args.channels_last else "--no-channels-last")
         cmd += ["--device", args.device, "--cudnn-benchmark" if args.cudnn_benchmark else "--no-cudnn-benchmark"]
         cmd.append("--keep-freed-memory" if args.keep_freed_memory else "--no-keep-freed-memory")
+        cmd.append("--compile" if args.compile else "--no-compile")
         cmd += [f"--data-root={args.data_root}"] if args.data_root else []
         cmd += [f"--out-dir={args.out_dir}"] if args.out_dir else []
         rc, result = run_worker(cmd, cwd=Path(__file__).resolve().parent.parent)
