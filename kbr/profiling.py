@@ -17,19 +17,19 @@ from typing import Callable, Iterable
 import torch
 from torch.profiler import record_function
 
-__all__ = ["GROUPS", "PREFIX", "region", "labelled", "mark_module", "step_profile"]
+__all__ = ["GROUPS", "OTHER", "PREFIX", "region", "labelled", "mark_module", "step_profile"]
 
 PREFIX = "kbr::"
 #: The training step's parts. Innermost wins: SSIM inside the photometric loss counts as ``ssim``.
 GROUPS = (
     "depth_net",          # the depth network
     "pose_net",           # the pose network (encoder and pose head)
-    "intrinsics_head",    # the focal and principal-point heads and K's assembly
+    "intrinsics_head",    # the focal and principal-point heads (K's assembly counts as pose_net)
     "view_synthesis",     # disparity upsampling, depth, back-projection, grid_sample
     "photometric",        # L1 and the weighting around SSIM
     "ssim",               # SSIM's moments and ratio
     "min_reprojection",   # the minimum (or mean) over supports
-    "automask",           # the identity loss's selection against the reprojection
+    "automask",           # the identity loss and its selection against the reprojection
     "smoothness",         # the edge-aware smoothness over scales
 )
 OTHER = "other"
@@ -95,18 +95,15 @@ def step_profile(events: Iterable, steps: int = 1) -> dict:
     forward op with the same sequence number (``other`` when that op ran outside every region).
     """
     events = list(events)
-    in_backward: set[int] = set()
+    in_backward = {id(e) for e in events if e.name.startswith(_BACKWARD)}
     seq_group: dict[tuple[int, int], str] = {}
-    for e in events:
-        if e.name.startswith(_BACKWARD):
-            in_backward.add(id(e))
-    # Children of a backward node are backward work too, whatever their own names.
+
     def under_backward(e) -> bool:
-        p = e
-        while p is not None:
-            if id(p) in in_backward:
+        """Children of a backward node are backward work too, whatever their own names."""
+        while e is not None:
+            if id(e) in in_backward:
                 return True
-            p = p.cpu_parent
+            e = e.cpu_parent
         return False
 
     fwd, bwd = defaultdict(float), defaultdict(float)
